@@ -1,0 +1,1 @@
+"""nerfocus_jax: defocus novel view synthesis through a thin-lens cone."""

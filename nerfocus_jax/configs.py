@@ -1,0 +1,203 @@
+"""The gin-configurable run configuration and the command-line flags."""
+
+import dataclasses
+import os
+from typing import Optional
+
+from absl import flags
+import gin
+
+PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
+REPO_DIR = os.path.dirname(PACKAGE_DIR)
+DEMO_DATA_DIR = os.path.join(REPO_DIR, 'data', 'demo_blender')
+DEMO_GIN = os.path.join(REPO_DIR, 'gin_configs', 'demo.gin')
+DEFAULT_TRAIN_DIR = os.path.join(REPO_DIR, 'train_dirs', 'demo')
+
+# Tolerance on the sum of the blur-kernel probabilities.
+PROB_SUM_ATOL = 1e-6
+
+
+class ConfigError(ValueError):
+  """A configuration value is invalid; the message names the setting."""
+
+
+@gin.configurable()
+@dataclasses.dataclass(frozen=True)
+class Config:
+  """Everything a run needs besides the model's own hyperparameters.
+
+  Lens quantities are in world units (see shared/LENS_AND_DATA.md); blur kernel
+  sizes are in pixels.
+  """
+
+  # Data.
+  dataset_loader: str = 'blender'  # 'blender' or 'llff'.
+  data_dir: str = DEMO_DATA_DIR
+  white_bkgd: bool = True  # Composite RGBA on white (else black).
+  factor: int = 0  # LLFF image downsampling factor (0 or 1: full size).
+  llffhold: int = 8  # LLFF: every llffhold-th image is a test image.
+  use_ndc: bool = False  # LLFF forward-facing scenes: rays in NDC.
+  near: float = 2.0  # Blender near bound (LLFF takes bounds from the data).
+  far: float = 6.0  # Blender far bound.
+  # P-training: kernel sizes (odd, pixels), their shape and probabilities.
+  blur_kernel_sizes: tuple[int, ...] = (1,)
+  blur_kernel_probs: tuple[float, ...] = (1.0,)
+  blur_kernel_shape: str = 'gaussian'  # 'gaussian' or 'disk'.
+  # Optional focal length (world units) for focus breathing; None: f << l.
+  focal_length: Optional[float] = None
+  # Optimisation.
+  seed: int = 0
+  batch_size: int = 4096
+  max_steps: int = 1_000_000
+  lr_init: float = 5e-4
+  lr_final: float = 5e-6
+  lr_delay_steps: int = 2500
+  lr_delay_mult: float = 0.01
+  grad_max_norm: float = 0.0  # 0 disables clipping by global norm.
+  grad_max_val: float = 0.0  # 0 disables clipping by value.
+  coarse_loss_mult: float = 0.1
+  adam_beta1: float = 0.9
+  adam_beta2: float = 0.999
+  adam_eps: float = 1e-6
+  max_nonfinite_steps: int = 20  # Stop after this many bad steps in a row.
+  # Logging, checkpoints, rendering.
+  train_dir: str = DEFAULT_TRAIN_DIR
+  print_every: int = 100
+  eval_every: int = 0  # TensorBoard eval image interval; 0: at the end only.
+  checkpoint_every: int = 1000
+  keep_checkpoints: int = 2
+  render_chunk_size: int = 4096
+  test_max_images: int = 0  # Evaluate at most this many test images; 0: all.
+  disable_jit: bool = False
+
+  def __post_init__(self):
+    validate_config(self)
+
+
+def validate_config(config: Config):
+  """Raises ConfigError naming the first invalid setting."""
+  if config.dataset_loader not in ('blender', 'llff'):
+    raise ConfigError(
+      f'Config.dataset_loader must be "blender" or "llff", got '
+      f'{config.dataset_loader!r}'
+    )
+  sizes = tuple(config.blur_kernel_sizes)
+  probs = tuple(config.blur_kernel_probs)
+  if not sizes:
+    raise ConfigError('Config.blur_kernel_sizes is empty')
+  for size in sizes:
+    if int(size) != size or size < 1 or size % 2 != 1:
+      raise ConfigError(
+        f'Config.blur_kernel_sizes must be odd positive integers, got {sizes}'
+      )
+  if len(probs) != len(sizes):
+    raise ConfigError(
+      f'Config.blur_kernel_probs has {len(probs)} entries but '
+      f'Config.blur_kernel_sizes has {len(sizes)}'
+    )
+  if any(p < 0 for p in probs):
+    raise ConfigError(f'Config.blur_kernel_probs must be >= 0, got {probs}')
+  if abs(sum(probs) - 1.0) > PROB_SUM_ATOL:
+    raise ConfigError(
+      f'Config.blur_kernel_probs must sum to 1, got {probs} '
+      f'(sum {sum(probs):.8g})'
+    )
+  if config.blur_kernel_shape not in ('gaussian', 'disk'):
+    raise ConfigError(
+      'Config.blur_kernel_shape must be "gaussian" or "disk", got '
+      f'{config.blur_kernel_shape!r}'
+    )
+  positive_ints = (
+    'batch_size',
+    'max_steps',
+    'checkpoint_every',
+    'print_every',
+    'render_chunk_size',
+    'max_nonfinite_steps',
+    'keep_checkpoints',
+  )
+  for name in positive_ints:
+    if getattr(config, name) < 1:
+      raise ConfigError(
+        f'Config.{name} must be >= 1, got {getattr(config, name)}'
+      )
+  if not config.near < config.far or config.near < 0:
+    raise ConfigError(
+      f'Config.near and Config.far must satisfy 0 <= near < far, got '
+      f'near={config.near}, far={config.far}'
+    )
+  if config.focal_length is not None and config.focal_length <= 0:
+    raise ConfigError(
+      f'Config.focal_length must be > 0 or None, got {config.focal_length}'
+    )
+  if config.lr_init <= 0 or config.lr_final <= 0:
+    raise ConfigError('Config.lr_init and Config.lr_final must be > 0')
+
+
+def define_common_flags():
+  """Defines the flags shared by train.py, eval.py and render.py."""
+  flags.DEFINE_multi_string(
+    'gin_configs', None, 'Gin config files (default: gin_configs/demo.gin).'
+  )
+  flags.DEFINE_multi_string(
+    'gin_bindings', None, 'Gin bindings, e.g. "Config.max_steps = 100".'
+  )
+  flags.DEFINE_string('data_dir', None, 'Scene directory (Config.data_dir).')
+  flags.DEFINE_string('train_dir', None, 'Run directory (Config.train_dir).')
+
+
+def parse_gin(
+  gin_configs: Optional[list[str]],
+  gin_bindings: Optional[list[str]],
+  data_dir: Optional[str] = None,
+  train_dir: Optional[str] = None,
+):
+  """Parses gin files and bindings; data_dir/train_dir override the Config.
+
+  Args:
+    gin_configs: gin files; None or empty selects gin_configs/demo.gin.
+    gin_bindings: extra bindings, applied after the files.
+    data_dir: if given, binds Config.data_dir.
+    train_dir: if given, binds Config.train_dir.
+
+  Raises:
+    ConfigError: a file is missing or a binding is unknown or malformed.
+  """
+  gin_configs = list(gin_configs or [DEMO_GIN])
+  bindings = list(gin_bindings or [])
+  if data_dir is not None:
+    bindings.append(f'Config.data_dir = {data_dir!r}')
+  if train_dir is not None:
+    bindings.append(f'Config.train_dir = {train_dir!r}')
+  for path in gin_configs:
+    if not os.path.isfile(path):
+      raise ConfigError(f'gin config file not found: {path}')
+  gin.clear_config()
+  try:
+    gin.parse_config_files_and_bindings(
+      gin_configs, bindings, skip_unknown=False
+    )
+  except (OSError, ValueError, KeyError, SyntaxError) as e:
+    first_line = str(e).strip().splitlines()[0] if str(e).strip() else repr(e)
+    raise ConfigError(f'bad gin config or binding: {first_line}') from e
+
+
+def load_config(save_dir: Optional[str] = None) -> Config:
+  """Builds the Config from the parsed gin state.
+
+  Args:
+    save_dir: if given, the operative gin config is written there as
+      config.gin (as multinerf does at startup).
+
+  Returns:
+    The validated Config.
+  """
+  try:
+    config = Config()
+  except TypeError as e:
+    raise ConfigError(f'bad gin binding for Config: {e}') from e
+  if save_dir is not None:
+    os.makedirs(save_dir, exist_ok=True)
+    with open(os.path.join(save_dir, 'config.gin'), 'w') as f:
+      f.write(gin.config_str())
+  return config

@@ -1,0 +1,143 @@
+"""Sampling along rays: stratified intervals and PDF (hierarchical) resampling.
+
+Naming follows multinerf stepfun.py: a step function is given by its n + 1
+endpoints t and its n per-interval weights w.
+"""
+
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+
+# Weights are floored here so an all-zero histogram still has a valid PDF.
+_EPS = jnp.finfo(jnp.float32).eps
+
+
+def sample_intervals(
+  rng: Optional[jax.Array],
+  near: jax.Array,
+  far: jax.Array,
+  num_samples: int,
+  lindisp: bool = False,
+) -> jax.Array:
+  """Stratified interval endpoints between near and far.
+
+  Args:
+    rng: a PRNG key for jittering the endpoints, or None for evenly spaced
+      (deterministic) endpoints.
+    near: [..., 1] near bound on t.
+    far: [..., 1] far bound on t.
+    num_samples: the number of intervals (static).
+    lindisp: space the endpoints linearly in disparity instead of depth.
+
+  Returns:
+    tdist: [..., num_samples + 1] sorted endpoints in [near, far].
+  """
+  s = jnp.linspace(0.0, 1.0, num_samples + 1)
+  if lindisp:
+    # Guard the disparity of a zero near bound.
+    inv_near = 1 / jnp.maximum(near, _EPS)
+    inv_far = 1 / jnp.maximum(far, _EPS)
+    tdist = 1 / (inv_near * (1 - s) + inv_far * s)
+  else:
+    tdist = near * (1 - s) + far * s
+  tdist = jnp.broadcast_to(tdist, near.shape[:-1] + (num_samples + 1,))
+  if rng is None:
+    return tdist
+  # Jitter every endpoint inside the interval between its neighbours' mids.
+  mids = 0.5 * (tdist[..., 1:] + tdist[..., :-1])
+  upper = jnp.concatenate([mids, tdist[..., -1:]], axis=-1)
+  lower = jnp.concatenate([tdist[..., :1], mids], axis=-1)
+  u = jax.random.uniform(rng, tdist.shape)
+  return lower + (upper - lower) * u
+
+
+def blur_weights(w: jax.Array, padding: float) -> jax.Array:
+  """mip-NeRF's weight 'blurpool': a 2-tap max then a 2-tap average, plus pad.
+
+  Args:
+    w: [..., n] interval weights.
+    padding: added to every weight so no interval gets zero probability.
+
+  Returns:
+    [..., n] the smoothed weights.
+  """
+  w_pad = jnp.concatenate([w[..., :1], w, w[..., -1:]], axis=-1)
+  w_max = jnp.maximum(w_pad[..., :-1], w_pad[..., 1:])
+  return 0.5 * (w_max[..., :-1] + w_max[..., 1:]) + padding
+
+
+def sample_pdf(
+  rng: Optional[jax.Array], t: jax.Array, w: jax.Array, num_samples: int
+) -> jax.Array:
+  """Samples from the piecewise-constant PDF with endpoints t and weights w.
+
+  Inverts the CDF at stratified (jittered) or evenly spaced quantiles, so the
+  samples come out sorted.
+
+  Args:
+    rng: a PRNG key for jittered quantiles, or None for evenly spaced ones.
+    t: [..., n + 1] sorted endpoints.
+    w: [..., n] non-negative weights (need not be normalised).
+    num_samples: number of samples (static).
+
+  Returns:
+    [..., num_samples] sorted samples of t.
+  """
+  # Guard all-zero histograms: floor the total, spread the deficit evenly.
+  w_sum = jnp.sum(w, axis=-1, keepdims=True)
+  padding = jnp.maximum(0, _EPS - w_sum)
+  w = w + padding / w.shape[-1]
+  w_sum = w_sum + padding
+  pdf = w / w_sum
+  cdf = jnp.minimum(1, jnp.cumsum(pdf[..., :-1], axis=-1))
+  shape = cdf.shape[:-1] + (1,)
+  cdf = jnp.concatenate([jnp.zeros(shape), cdf, jnp.ones(shape)], axis=-1)
+  if rng is None:
+    u = jnp.linspace(0.0, 1.0 - _EPS, num_samples)
+    u = jnp.broadcast_to(u, cdf.shape[:-1] + (num_samples,))
+  else:
+    # Stratified: one uniform draw inside each of num_samples equal bins.
+    s = 1 / num_samples
+    u = jnp.arange(num_samples) * s
+    u = u + jax.random.uniform(
+      rng, cdf.shape[:-1] + (num_samples,), maxval=s - _EPS
+    )
+    u = jnp.minimum(u, 1.0 - _EPS)
+  # For every u, find the CDF bin it falls into; interpolate inside it.
+  mask = u[..., None, :] >= cdf[..., :, None]
+
+  def find_interval(x):
+    x0 = jnp.max(jnp.where(mask, x[..., None], x[..., :1, None]), axis=-2)
+    x1 = jnp.min(jnp.where(~mask, x[..., None], x[..., -1:, None]), axis=-2)
+    return x0, x1
+
+  t0, t1 = find_interval(t)
+  cdf0, cdf1 = find_interval(cdf)
+  frac = jnp.nan_to_num((u - cdf0) / (cdf1 - cdf0), nan=0.0)
+  frac = jnp.clip(frac, 0, 1)
+  return t0 + frac * (t1 - t0)
+
+
+def resample_intervals(
+  rng: Optional[jax.Array],
+  tdist: jax.Array,
+  weights: jax.Array,
+  num_samples: int,
+  padding: float = 0.01,
+) -> jax.Array:
+  """mip-NeRF's hierarchical resampling: new endpoints from blurred weights.
+
+  Args:
+    rng: a PRNG key, or None for deterministic (evaluation) resampling.
+    tdist: [..., n + 1] the previous level's endpoints.
+    weights: [..., n] the previous level's rendering weights.
+    num_samples: the number of new intervals (static).
+    padding: mip-NeRF's resample_padding.
+
+  Returns:
+    [..., num_samples + 1] new endpoints, without gradient (as mip-NeRF).
+  """
+  w = blur_weights(weights, padding)
+  new_t = sample_pdf(rng, tdist, w, num_samples + 1)
+  return jax.lax.stop_gradient(new_t)

@@ -1,0 +1,34 @@
+"""Packaging for nerfocus_jax."""
+
+import setuptools
+
+setuptools.setup(
+  name='nerfocus_jax',
+  version='0.1.0',
+  description='Defocus novel view synthesis (NeRFocus) in JAX/Flax.',
+  packages=setuptools.find_packages(include=['nerfocus_jax', 'nerfocus_jax.*']),
+  python_requires='>=3.10',
+  install_requires=[
+    'jax>=0.4.30',
+    'flax>=0.8.0',
+    'optax>=0.2.0',
+    'orbax-checkpoint>=0.6.0',
+    'numpy>=1.24',
+    'imageio>=2.30',
+    'imageio-ffmpeg>=0.4.9',
+    'gin-config>=0.5.0',
+    'absl-py>=1.4.0',
+    'tensorboardX>=2.6',
+    'tqdm>=4.60',
+  ],
+  extras_require={
+    'test': [
+      'pytest>=7.0',
+      'scikit-image>=0.21',
+      'hypothesis>=6.0',
+      'ruff>=0.6',
+    ],
+    'bench': ['matplotlib>=3.7'],
+    'scenes': ['bpy>=4.2'],
+  },
+)
