@@ -171,7 +171,7 @@ def test_zero_aperture_is_mipnerf_cylinder(diag):
 
 
 EDGE_CASES = {
-  # name: (t0, t1, radius, aperture, focus_dist)
+  # Each case is t0, t1, radius, aperture and focus distance.
   'far_thin': (1e4, 1e4 * (1 + 1e-4), 1e-3, 0.0, 3.0),
   'far_thin_defocus': (1e4, 1e4 * (1 + 1e-4), 1e-3, 0.5, 3.0),
   'far_straddle_focus': (1e4 - 0.3, 1e4 + 0.7, 1e-3, 0.5, 1e4),
@@ -332,14 +332,24 @@ def test_variance_sum_adds_variances():
   radius, aperture, focus = 0.01, 0.6, 2.0
   slope, t_focus = lens.defocus_profile(aperture, focus)
   _, _, r_var = render.composite_frustum_moments(
-    t0, t1, jnp.zeros(1), jnp.array([radius]), slope[None], t_focus[None],
+    t0,
+    t1,
+    jnp.zeros(1),
+    jnp.array([radius]),
+    slope[None],
+    t_focus[None],
     'variance_sum',
   )
   r_pix = radius * 4.0
   r_coc = float(lens.coc_radius(4.0, aperture, focus))
   np.testing.assert_allclose(r_var[0], (r_pix**2 + r_coc**2) / 4, rtol=1e-3)
   _, _, r_var_d = render.composite_frustum_moments(
-    t0, t1, jnp.zeros(1), jnp.array([radius]), slope[None], t_focus[None],
+    t0,
+    t1,
+    jnp.zeros(1),
+    jnp.array([radius]),
+    slope[None],
+    t_focus[None],
     'diameter_sum',
   )
   np.testing.assert_allclose(r_var_d[0], (r_pix + r_coc) ** 2 / 4, rtol=1e-3)

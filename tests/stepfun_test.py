@@ -1,0 +1,73 @@
+"""Tests for stepfun.py: stratified and PDF sampling."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nerfocus_jax import stepfun
+
+
+def test_sample_intervals_deterministic_and_sorted():
+  near, far = jnp.full((3, 1), 2.0), jnp.full((3, 1), 6.0)
+  t = stepfun.sample_intervals(None, near, far, 8)
+  np.testing.assert_allclose(t[0], np.linspace(2, 6, 9), rtol=1e-6)
+  tj = stepfun.sample_intervals(jax.random.PRNGKey(0), near, far, 8)
+  assert np.all(np.diff(tj, axis=-1) >= 0)
+  assert np.all((tj >= 2) & (tj <= 6))
+  assert not np.allclose(tj, t)
+
+
+def test_sample_intervals_lindisp():
+  t = stepfun.sample_intervals(
+    None, jnp.ones((1, 1)), jnp.full((1, 1), 4.0), 3, lindisp=True
+  )
+  np.testing.assert_allclose(1 / t[0], np.linspace(1, 0.25, 4), rtol=1e-6)
+
+
+def test_sample_pdf_matches_target_cdf():
+  t = jnp.array([0.0, 1.0, 2.0, 4.0, 5.0])
+  w = jnp.array([1.0, 0.0, 3.0, 1.0])
+  n = 20_000
+  s = stepfun.sample_pdf(jax.random.PRNGKey(1), t, w, n)
+  assert np.all(np.diff(s) >= 0)
+  # Empirical CDF against the piecewise-linear target CDF.
+  cdf_t = np.concatenate([[0], np.cumsum(w) / np.sum(w)])
+  grid = np.linspace(0, 5, 101)
+  target = np.interp(grid, np.asarray(t), cdf_t)
+  empirical = np.searchsorted(np.asarray(s), grid) / n
+  np.testing.assert_allclose(empirical, target, atol=5e-3)
+  # No samples where the weight is zero.
+  assert np.sum((np.asarray(s) > 1.0 + 1e-4) & (np.asarray(s) < 2.0)) == 0
+
+
+def test_sample_pdf_deterministic_quantiles():
+  t = jnp.array([0.0, 1.0])
+  s = stepfun.sample_pdf(None, t, jnp.array([1.0]), 5)
+  np.testing.assert_allclose(s, np.linspace(0, 1, 5), atol=1e-6)
+  s2 = stepfun.sample_pdf(None, t, jnp.array([1.0]), 5)
+  np.testing.assert_array_equal(s, s2)
+
+
+def test_sample_pdf_zero_weights_is_uniform():
+  t = jnp.linspace(0.0, 1.0, 5)
+  s = stepfun.sample_pdf(None, t, jnp.zeros(4), 9)
+  assert np.all(np.isfinite(s))
+  np.testing.assert_allclose(s, np.linspace(0, 1, 9), atol=1e-5)
+
+
+def test_resample_intervals_shape_and_no_gradient():
+  tdist = jnp.broadcast_to(jnp.linspace(2.0, 6.0, 9), (4, 9))
+  w = jnp.ones((4, 8))
+
+  def fn(w):
+    return jnp.sum(stepfun.resample_intervals(None, tdist, w, 16))
+
+  assert stepfun.resample_intervals(None, tdist, w, 16).shape == (4, 17)
+  np.testing.assert_allclose(jax.grad(fn)(w), 0.0)
+
+
+def test_blur_weights():
+  w = jnp.array([0.0, 1.0, 0.0, 0.0])
+  np.testing.assert_allclose(
+    stepfun.blur_weights(w, 0.0), [0.5, 1.0, 0.5, 0.0], atol=1e-7
+  )
