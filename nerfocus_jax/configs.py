@@ -49,6 +49,9 @@ class Config:
   seed: int = 0
   batch_size: int = 4096
   max_steps: int = 1_000_000
+  # Stop early at this step with a checkpoint (the schedule still spans
+  # max_steps), e.g. to train in stages; 0: train to max_steps.
+  stop_at_step: int = 0
   lr_init: float = 5e-4
   lr_final: float = 5e-6
   lr_delay_steps: int = 2500
@@ -173,6 +176,8 @@ def parse_gin(
     if not os.path.isfile(path):
       raise ConfigError(f'gin config file not found: {path}')
   gin.clear_config()
+  # So `include 'gin_configs/x.gin'` works from any working directory.
+  gin.add_config_file_search_path(REPO_DIR)
   try:
     gin.parse_config_files_and_bindings(
       gin_configs, bindings, skip_unknown=False
@@ -196,6 +201,14 @@ def load_config(save_dir: Optional[str] = None) -> Config:
     config = Config()
   except TypeError as e:
     raise ConfigError(f'bad gin binding for Config: {e}') from e
+  # A relative data_dir that is not below the working directory is taken
+  # relative to the repository (where the bundled scenes live).
+  if not os.path.isabs(config.data_dir) and not os.path.exists(
+    config.data_dir
+  ):
+    in_repo = os.path.join(REPO_DIR, config.data_dir)
+    if os.path.exists(in_repo):
+      config = dataclasses.replace(config, data_dir=in_repo)
   if save_dir is not None:
     os.makedirs(save_dir, exist_ok=True)
     with open(os.path.join(save_dir, 'config.gin'), 'w') as f:

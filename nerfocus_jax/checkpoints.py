@@ -1,0 +1,133 @@
+"""Checkpoints with orbax: atomic saves, resume, and a compatibility check."""
+
+import os
+from typing import Any
+from typing import Optional
+
+import gin
+import jax
+import orbax.checkpoint as ocp
+
+from nerfocus_jax import utils
+
+CHECKPOINT_SUBDIR = 'checkpoints'
+SIGNATURE_FILE = 'model_signature.json'
+
+# The gin-bound settings that change the parameter tree or the meaning of
+# the parameters; a checkpoint trained with other values cannot be resumed.
+_SIGNATURE_KEYS = (
+  'MLP.net_depth',
+  'MLP.net_width',
+  'MLP.net_depth_viewdirs',
+  'MLP.net_width_viewdirs',
+  'MLP.skip_layer',
+  'Model.num_samples',
+  'Model.encoding',
+  'Model.min_deg_point',
+  'Model.max_deg_point',
+  'Model.deg_view',
+  'Model.coarse_net_depth',
+  'Model.coarse_net_width',
+)
+
+
+class CheckpointError(ValueError):
+  """A checkpoint cannot be used; the message says why."""
+
+
+def model_signature(model: Any) -> dict[str, str]:
+  """The values of the settings in _SIGNATURE_KEYS for this model.
+
+  Args:
+    model: the models.Model (its MLP's values come from gin).
+
+  Returns:
+    A dict from setting name to its value, as strings.
+  """
+  mlp_values = {}
+  for key in _SIGNATURE_KEYS:
+    scope, name = key.split('.')
+    if scope == 'Model':
+      mlp_values[key] = repr(getattr(model, name))
+    else:
+      try:
+        mlp_values[key] = repr(gin.query_parameter(key))
+      except ValueError:
+        mlp_values[key] = 'default'
+  return mlp_values
+
+
+def check_compatible(train_dir: str, signature: dict[str, str]):
+  """Raises CheckpointError if train_dir was trained with another model.
+
+  Writes the signature on the first run.
+
+  Args:
+    train_dir: the run directory.
+    signature: from model_signature.
+  """
+  path = os.path.join(train_dir, SIGNATURE_FILE)
+  if os.path.isfile(path):
+    saved = utils.load_json(path)
+    for key, value in signature.items():
+      if key in saved and saved[key] != value:
+        raise CheckpointError(
+          f'{train_dir} holds a checkpoint from an incompatible config: '
+          f'{key} is {saved[key]} there but {value} now (use another '
+          '--train_dir or the same setting)'
+        )
+  else:
+    utils.save_json(path, signature)
+
+
+def manager(train_dir: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
+  """An orbax CheckpointManager in train_dir/checkpoints.
+
+  Orbax writes each checkpoint to a temporary folder and renames it when
+  complete, so the latest complete checkpoint is always loadable.
+
+  Args:
+    train_dir: the run directory.
+    max_to_keep: how many checkpoints to keep.
+
+  Returns:
+    The manager (close it when done).
+  """
+  directory = os.path.abspath(os.path.join(train_dir, CHECKPOINT_SUBDIR))
+  options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
+  return ocp.CheckpointManager(directory, options=options)
+
+
+def save(mgr: ocp.CheckpointManager, step: int, state: Any):
+  """Saves state at step and waits until it is on disk."""
+  mgr.save(step, args=ocp.args.StandardSave(state), force=True)
+  mgr.wait_until_finished()
+
+
+def restore_latest(
+  mgr: ocp.CheckpointManager, state: Any
+) -> tuple[Any, Optional[int]]:
+  """Restores the latest checkpoint into the structure of state.
+
+  Args:
+    mgr: the manager.
+    state: a template with the target structure (e.g. a fresh TrainState).
+
+  Returns:
+    The restored state and its step, or (state, None) if there is none.
+
+  Raises:
+    CheckpointError: the checkpoint does not match the template.
+  """
+  step = mgr.latest_step()
+  if step is None:
+    return state, None
+  abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, state)
+  try:
+    restored = mgr.restore(step, args=ocp.args.StandardRestore(abstract))
+  except (ValueError, KeyError, TypeError) as e:
+    first = str(e).strip().splitlines()[0] if str(e).strip() else repr(e)
+    raise CheckpointError(
+      f'{mgr.directory}: checkpoint {step} does not match this model ({first})'
+    ) from e
+  return restored, step

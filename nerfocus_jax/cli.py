@@ -1,0 +1,87 @@
+"""Shared plumbing of the command-line tools: setup and one-line errors."""
+
+from collections.abc import Callable
+import functools
+import sys
+
+import jax
+
+from nerfocus_jax import checkpoints
+from nerfocus_jax import configs
+from nerfocus_jax import datasets
+from nerfocus_jax import train_utils
+
+# Errors a user can cause and fix: they print one line, not a traceback.
+USER_ERRORS = (
+  configs.ConfigError,
+  datasets.DataError,
+  checkpoints.CheckpointError,
+  FileNotFoundError,
+  ValueError,
+)
+
+
+def exit_on_user_error(prog: str) -> Callable:
+  """Decorates an absl main: user errors exit 2 with one line on stderr."""
+
+  def decorator(main: Callable) -> Callable:
+    @functools.wraps(main)
+    def wrapped(argv):
+      try:
+        return main(argv)
+      except USER_ERRORS as e:
+        message = ' '.join(str(e).split()) or type(e).__name__
+        print(f'{prog}: error: {message}', file=sys.stderr)
+        sys.exit(2)
+
+    return wrapped
+
+  return decorator
+
+
+def setup_config(flag_values) -> configs.Config:
+  """Parses --gin_configs/--gin_bindings/--data_dir/--train_dir.
+
+  Args:
+    flag_values: absl FLAGS.
+
+  Returns:
+    The Config.
+  """
+  configs.parse_gin(
+    flag_values.gin_configs,
+    flag_values.gin_bindings,
+    flag_values.data_dir,
+    flag_values.train_dir,
+  )
+  return configs.load_config()
+
+
+def load_trained_model(config: configs.Config, dataset) -> tuple:
+  """Builds the model and restores the latest checkpoint's parameters.
+
+  Args:
+    config: the run configuration (train_dir, seed).
+    dataset: any Dataset of the scene (traces the shapes).
+
+  Returns:
+    (model, params, step).
+
+  Raises:
+    CheckpointError: train_dir holds no checkpoint, or an incompatible one.
+  """
+  model, state, _ = train_utils.create_train_state(
+    jax.random.PRNGKey(config.seed), dataset, config
+  )
+  checkpoints.check_compatible(
+    config.train_dir, checkpoints.model_signature(model)
+  )
+  mgr = checkpoints.manager(config.train_dir, config.keep_checkpoints)
+  state, step = checkpoints.restore_latest(mgr, state)
+  mgr.close()
+  if step is None:
+    raise checkpoints.CheckpointError(
+      f'{config.train_dir}: no checkpoint found; run train.py with '
+      '--train_dir first'
+    )
+  return model, state.params, int(step)

@@ -1,0 +1,267 @@
+"""Losses, the optimiser, the jitted P-training step and the render function."""
+
+from collections.abc import Callable
+import functools
+from typing import Any
+from typing import Optional
+
+import flax
+from flax.training import train_state
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from nerfocus_jax import configs
+from nerfocus_jax import image
+from nerfocus_jax import lens
+from nerfocus_jax import math
+from nerfocus_jax import models
+from nerfocus_jax import utils
+
+
+@flax.struct.dataclass
+class TrainData:
+  """Device-resident training data for the jitted step.
+
+  Attributes:
+    rays: a Rays with batch shape [P] (every training pixel, flattened).
+    images: [K, P, 3] the target colours under each of the K blur kernels.
+    radius_scales: [K] cone-radius factor of each kernel.
+    kernel_logits: [K] log-probabilities of the kernels.
+  """
+
+  rays: utils.Rays
+  images: jax.Array
+  radius_scales: jax.Array
+  kernel_logits: jax.Array
+
+
+def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
+  """Flattens a training Dataset into TrainData (host arrays).
+
+  Args:
+    dataset: a datasets.Dataset of the train split, with blurred_images
+      [K, N, H, W, 3] and kernel_variances [K].
+    config: supplies blur_kernel_probs.
+
+  Returns:
+    TrainData of numpy arrays (put it on the device with jax.device_put).
+  """
+  rays = jax.tree.map(lambda x: x.reshape(-1, x.shape[-1]), dataset.rays)
+  k = dataset.blurred_images.shape[0]
+  images = dataset.blurred_images.reshape(k, -1, 3)
+  probs = np.asarray(config.blur_kernel_probs, np.float64)
+  # Zero-probability kernels get a very negative (finite) logit.
+  logits = np.where(probs > 0, np.log(np.maximum(probs, 1e-30)), -1e30)
+  scales = np.asarray(
+    lens.radius_scale_from_kernel_variance(dataset.kernel_variances)
+  )
+  return TrainData(
+    rays=rays,
+    images=images,
+    radius_scales=scales.astype(np.float32),
+    kernel_logits=logits.astype(np.float32),
+  )
+
+
+def lossfun_mse(rgb: jax.Array, target: jax.Array) -> jax.Array:
+  """Mean squared error over rays and channels."""
+  return jnp.mean((rgb - target) ** 2)
+
+
+def create_optimizer(
+  config: configs.Config,
+) -> tuple[optax.GradientTransformation, Callable[[Any], jax.Array]]:
+  """Adam with mip-NeRF's warm-up and log-linear decay, and clipping.
+
+  Args:
+    config: the run configuration.
+
+  Returns:
+    The optax transformation and the learning-rate schedule.
+  """
+  lr_fn = functools.partial(
+    math.learning_rate_decay,
+    lr_init=config.lr_init,
+    lr_final=config.lr_final,
+    max_steps=config.max_steps,
+    lr_delay_steps=config.lr_delay_steps,
+    lr_delay_mult=config.lr_delay_mult,
+  )
+  chain = []
+  if config.grad_max_val > 0:
+    chain.append(optax.clip(config.grad_max_val))
+  if config.grad_max_norm > 0:
+    chain.append(optax.clip_by_global_norm(config.grad_max_norm))
+  chain.append(
+    optax.adam(
+      learning_rate=lr_fn,
+      b1=config.adam_beta1,
+      b2=config.adam_beta2,
+      eps=config.adam_eps,
+    )
+  )
+  return optax.chain(*chain), lr_fn
+
+
+def create_train_state(
+  rng: jax.Array, dataset: Any, config: configs.Config
+) -> tuple[models.Model, train_state.TrainState, Callable]:
+  """Builds the model, its parameters and the optimiser state.
+
+  Args:
+    rng: a PRNG key for the initialisation.
+    dataset: any Dataset (its rays trace the shapes).
+    config: the run configuration.
+
+  Returns:
+    The model, a TrainState at step 0 and the learning-rate schedule.
+  """
+  model, variables = models.construct_model(rng, dataset.rays, config)
+  tx, lr_fn = create_optimizer(config)
+  state = train_state.TrainState.create(
+    apply_fn=model.apply, params=variables['params'], tx=tx
+  )
+  # A concrete int32 step, so the first call compiles the same program as
+  # every later one (a Python 0 would be weakly typed).
+  state = state.replace(step=jnp.asarray(0, jnp.int32))
+  return model, state, lr_fn
+
+
+def _tree_all_finite(tree: Any) -> jax.Array:
+  leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]
+  return jnp.all(jnp.stack(leaves))
+
+
+def create_train_step(
+  model: models.Model, config: configs.Config, lr_fn: Callable
+) -> Callable:
+  """Builds the P-training step, jitted (unless config.disable_jit).
+
+  Each call draws one blur kernel for the whole batch from the configured
+  probabilities with the step's key, gathers the batch's target colours from
+  that kernel's images and widens the cones by its radius scale. The kernel
+  is an array index, so one compiled step serves every kernel. A step whose
+  loss or gradients are not finite leaves the parameters and the optimiser
+  state unchanged (stats['finite'] is 0 then).
+
+  Args:
+    model: the Model.
+    config: the run configuration.
+    lr_fn: the learning-rate schedule (for the stats).
+
+  Returns:
+    train_step(rng, state, data, indices) -> (new_state, stats, rng), with
+    data a TrainData and indices [batch_size] int32 pixel indices into it.
+  """
+
+  def train_step(rng, state, data, indices):
+    rng, kernel_key, render_key = jax.random.split(rng, 3)
+    kernel = jax.random.categorical(kernel_key, data.kernel_logits)
+    rays = jax.tree.map(lambda x: x[indices], data.rays)
+    target = data.images[kernel][indices]
+    radius_scale = data.radius_scales[kernel]
+
+    def loss_fn(params):
+      outputs = model.apply({'params': params}, render_key, rays, radius_scale)
+      losses = [lossfun_mse(out['rgb'], target) for out in outputs]
+      loss = losses[-1] + config.coarse_loss_mult * sum(losses[:-1])
+      return loss, losses
+
+    (loss, losses), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+      state.params
+    )
+    finite = jnp.isfinite(loss) & _tree_all_finite(grads)
+    # Zero the gradients of a bad step so the update itself stays finite.
+    grads = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grads)
+    new_state = state.apply_gradients(grads=grads)
+    new_state = jax.tree.map(
+      lambda new, old: jnp.where(finite, new, old), new_state, state
+    )
+    stats = {
+      'loss': loss,
+      'mse': losses[-1],
+      'psnr': image.mse_to_psnr(losses[-1]),
+      'kernel': kernel,
+      'finite': finite.astype(jnp.int32),
+      'lr': lr_fn(state.step),
+    }
+    return new_state, stats, rng
+
+  if config.disable_jit:
+    return train_step
+  return jax.jit(train_step, donate_argnums=(1,))
+
+
+def create_render_fn(model: models.Model, config: configs.Config) -> Callable:
+  """A jitted deterministic renderer of a chunk of rays at radius scale 1.
+
+  Args:
+    model: the Model.
+    config: the run configuration (disable_jit).
+
+  Returns:
+    render_fn(params, rays) -> dict of the finest level's 'rgb' [C, 3],
+    'depth' [C] and 'acc' [C].
+  """
+
+  def render_fn(params, rays):
+    out = model.apply({'params': params}, None, rays, jnp.ones((1, 1)))[-1]
+    return {'rgb': out['rgb'], 'depth': out['depth'], 'acc': out['acc']}
+
+  if config.disable_jit:
+    return render_fn
+  return jax.jit(render_fn)
+
+
+def _pad_slice(x: np.ndarray, start: int, stop: int, size: int) -> np.ndarray:
+  """x[start:stop], padded to size rows by repeating the last row."""
+  x = x[start:stop]
+  if x.shape[0] < size:
+    x = np.pad(x, ((0, size - x.shape[0]), (0, 0)), mode='edge')
+  return x
+
+
+def render_image(
+  render_fn: Callable,
+  params: Any,
+  rays: utils.Rays,
+  chunk_size: int,
+  progress: Optional[Callable[[int, int], None]] = None,
+) -> dict[str, np.ndarray]:
+  """Renders rays of any batch shape in fixed-size chunks.
+
+  The last chunk is padded to chunk_size so one compiled shape serves every
+  chunk; rendering memory is set by chunk_size alone.
+
+  Args:
+    render_fn: from create_render_fn.
+    params: model parameters.
+    rays: a Rays with batch shape [...] (e.g. [H, W]).
+    chunk_size: rays per call.
+    progress: optional callback(done, total).
+
+  Returns:
+    'rgb' [..., 3], 'depth' [...] and 'acc' [...] as numpy arrays.
+  """
+  batch_shape = rays.origins.shape[:-1]
+  flat = jax.tree.map(lambda x: np.asarray(x).reshape(-1, x.shape[-1]), rays)
+  total = flat.origins.shape[0]
+  chunks = []
+  for start in range(0, total, chunk_size):
+    stop = min(start + chunk_size, total)
+    n = stop - start
+    chunk = jax.tree.map(
+      functools.partial(_pad_slice, start=start, stop=stop, size=chunk_size),
+      flat,
+    )
+    out = render_fn(params, chunk)
+    chunks.append({k: np.asarray(v)[:n] for k, v in out.items()})
+    if progress is not None:
+      progress(stop, total)
+  result = {}
+  for key in chunks[0]:
+    value = np.concatenate([c[key] for c in chunks], axis=0)
+    result[key] = value.reshape(batch_shape + value.shape[1:])
+  return result

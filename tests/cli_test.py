@@ -1,0 +1,188 @@
+"""End-to-end tests of train.py, eval.py and render.py as a user runs them."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+import pytest
+
+from nerfocus_jax import configs
+
+REPO = configs.REPO_DIR
+DEBUG_GIN = os.path.join(REPO, 'gin_configs', 'debug.gin')
+
+
+def run_tool(tool, *args, check=True):
+  """Runs python TOOL with args from the repo root; returns the process."""
+  env = dict(os.environ, JAX_PLATFORMS='cpu')
+  proc = subprocess.run(
+    [sys.executable, os.path.join(REPO, tool), *args],
+    capture_output=True,
+    text=True,
+    env=env,
+    timeout=600,
+    check=False,
+  )
+  if check and proc.returncode != 0:
+    raise AssertionError(f'{tool} failed ({proc.returncode}):\n{proc.stderr}')
+  return proc
+
+
+def common(scene, train_dir, *bindings):
+  args = [
+    f'--gin_configs={DEBUG_GIN}',
+    f'--data_dir={scene}',
+    f'--train_dir={train_dir}',
+  ]
+  return args + [f'--gin_bindings={b}' for b in bindings]
+
+
+def load_params(train_dir):
+  ckpt_dir = os.path.join(train_dir, 'checkpoints')
+  steps = sorted(int(s) for s in os.listdir(ckpt_dir) if s.isdigit())
+  restored = ocp.StandardCheckpointer().restore(
+    os.path.join(ckpt_dir, str(steps[-1]), 'default')
+  )
+  return steps[-1], restored
+
+
+@pytest.fixture(scope='module')
+def trained(tiny_scene, tmp_path_factory):
+  """A 20-step run straight through, and one of 10 + resume + 10."""
+  root = tmp_path_factory.mktemp('runs')
+  straight = str(root / 'straight')
+  staged = str(root / 'staged')
+  run_tool('train.py', *common(tiny_scene, straight, 'Config.max_steps = 20'))
+  run_tool(
+    'train.py',
+    *common(
+      tiny_scene, staged, 'Config.max_steps = 20', 'Config.stop_at_step = 10'
+    ),
+  )
+  resumed = run_tool(
+    'train.py', *common(tiny_scene, staged, 'Config.max_steps = 20')
+  )
+  assert 'resuming from step 10' in resumed.stderr
+  return tiny_scene, straight, staged
+
+
+def test_resume_gives_the_same_parameters(trained):
+  _, straight, staged = trained
+  step_a, state_a = load_params(straight)
+  step_b, state_b = load_params(staged)
+  assert step_a == step_b == 20
+  leaves_a = jax.tree.leaves(state_a)
+  leaves_b = jax.tree.leaves(state_b)
+  assert len(leaves_a) == len(leaves_b) > 0
+  for a, b in zip(leaves_a, leaves_b, strict=True):
+    np.testing.assert_allclose(a, b, atol=1e-6, rtol=0)
+
+
+def test_train_writes_config_and_events(trained):
+  _, straight, _ = trained
+  assert (
+    'Config.max_steps = 20' in open(os.path.join(straight, 'config.gin')).read()
+  )
+  assert any(f.startswith('events.out.tfevents') for f in os.listdir(straight))
+
+
+def test_eval_writes_metrics(trained):
+  scene, straight, _ = trained
+  proc = run_tool('eval.py', *common(scene, straight), '--defocus')
+  assert 'mean' in proc.stdout
+  metrics = json.load(open(os.path.join(straight, 'eval', 'metrics.json')))
+  assert metrics['step'] == 20
+  assert metrics['num_params'] > 0
+  assert np.isfinite(metrics['psnr']) and 0 < metrics['ssim'] <= 1
+  assert [r['name'] for r in metrics['per_image']] == ['r_0.png', 'r_1.png']
+  defocus = metrics['defocus']['per_image']
+  assert len(defocus) == 2
+  assert defocus[0]['aperture'] == pytest.approx(0.1)
+  assert defocus[0]['focus_distance'] == pytest.approx(3.0)
+  assert os.path.isfile(os.path.join(straight, 'eval', 'step_20', 'r_0.png'))
+
+
+@pytest.mark.parametrize(
+  'args, video',
+  [
+    (['--mode=focus_sweep', '--num_frames=3'], 'focus_sweep_000.mp4'),
+    (
+      [
+        '--mode=aperture_sweep',
+        '--num_frames=3',
+        '--focus_pixel=8,8',
+        '--pose_index=1',
+      ],
+      'aperture_sweep_001.mp4',
+    ),
+    (
+      ['--mode=path', '--num_frames=3', '--fstop=2', '--focal_length=0.05'],
+      'path.mp4',
+    ),
+  ],
+)
+def test_render_writes_video_and_frames(trained, args, video):
+  scene, straight, _ = trained
+  run_tool('render.py', *common(scene, straight), *args)
+  render_dir = os.path.join(straight, 'render')
+  assert os.path.getsize(os.path.join(render_dir, video)) > 0
+  frames_dir = os.path.join(render_dir, video[: -len('.mp4')])
+  assert len([f for f in os.listdir(frames_dir) if f.endswith('.png')]) == 3
+  schedule = json.load(open(os.path.join(frames_dir, 'lens.json')))
+  assert len(schedule) == 3
+
+
+def test_render_keyframes(trained, tmp_path):
+  scene, straight, _ = trained
+  keyframes = tmp_path / 'keys.json'
+  keyframes.write_text(
+    json.dumps(
+      {
+        'keyframes': [
+          {'test_index': 0, 'aperture': 0.0, 'focus_distance': 3.0},
+          {'test_index': 1, 'aperture': 0.2, 'focus_distance': 4.0},
+        ]
+      }
+    )
+  )
+  run_tool(
+    'render.py',
+    *common(scene, straight),
+    '--mode=path',
+    '--num_frames=3',
+    f'--keyframes={keyframes}',
+  )
+  schedule = json.load(
+    open(os.path.join(straight, 'render', 'path', 'lens.json'))
+  )
+  np.testing.assert_allclose(
+    [s['aperture'] for s in schedule], [0.0, 0.1, 0.2], atol=1e-6
+  )
+
+
+@pytest.mark.parametrize(
+  'tool, extra, message',
+  [
+    ('train.py', ['--data_dir=/no/such/scene'], '/no/such/scene'),
+    ('train.py', ['--gin_bindings=Config.no_such = 1'], 'no_such'),
+    (
+      'train.py',
+      ['--gin_bindings=Config.blur_kernel_probs = (0.9, 0.2)'],
+      'blur_kernel_probs',
+    ),
+    ('render.py', ['--focus_pixel=99,3'], 'outside'),
+    ('render.py', ['--aperture=-1'], '--aperture'),
+    ('eval.py', ['--train_dir=/tmp/nerfocus_no_such_run'], 'no checkpoint'),
+  ],
+)
+def test_user_errors_are_one_line(trained, tool, extra, message):
+  scene, straight, _ = trained
+  proc = run_tool(tool, *common(scene, straight), *extra, check=False)
+  assert proc.returncode != 0
+  lines = [line for line in proc.stderr.strip().splitlines() if line.strip()]
+  assert 'Traceback' not in proc.stderr
+  assert message in lines[-1], proc.stderr

@@ -1,0 +1,80 @@
+"""Tests for configs.py: every gin file parses; bad values are named."""
+
+import glob
+import os
+
+import gin
+import pytest
+
+from nerfocus_jax import configs
+from nerfocus_jax import models
+
+GIN_FILES = sorted(
+  glob.glob(
+    os.path.join(configs.REPO_DIR, 'gin_configs', '**', '*.gin'), recursive=True
+  )
+)
+
+
+@pytest.mark.parametrize(
+  'path', GIN_FILES, ids=lambda p: os.path.relpath(p, configs.REPO_DIR)
+)
+def test_every_gin_file_parses(path):
+  files = [path]
+  if os.sep + 'baselines' + os.sep in path or os.sep + 'blur' + os.sep in path:
+    files = [configs.DEMO_GIN, path]
+  configs.parse_gin(files, [])
+  config = configs.load_config()
+  assert config.max_steps > 0
+  model = models.Model()
+  assert model.num_samples
+
+
+def test_defaults_use_demo():
+  configs.parse_gin(None, None)
+  config = configs.load_config()
+  assert config.data_dir == configs.DEMO_DATA_DIR
+  assert gin.query_parameter('Model.num_samples') is not None
+
+
+@pytest.mark.parametrize(
+  'binding, message',
+  [
+    ('Config.blur_kernel_probs = (0.5, 0.4)', 'sum to 1'),
+    ('Config.blur_kernel_probs = (1.0,)', 'has 1 entries'),
+    ('Config.blur_kernel_sizes = (1, 4)', 'odd'),
+    ('Config.blur_kernel_probs = (1.5, -0.5)', '>= 0'),
+    ('Config.blur_kernel_shape = "box"', 'blur_kernel_shape'),
+    ('Config.batch_size = 0', 'batch_size'),
+    ('Config.near = 7.0', 'near'),
+  ],
+)
+def test_bad_values_are_named(binding, message):
+  bindings = [
+    'Config.blur_kernel_sizes = (1, 3)',
+    'Config.blur_kernel_probs = (0.5, 0.5)',
+    binding,
+  ]
+  configs.parse_gin([configs.DEMO_GIN], bindings)
+  with pytest.raises(configs.ConfigError, match=message):
+    configs.load_config()
+
+
+def test_unknown_binding_is_an_error():
+  with pytest.raises(
+    configs.ConfigError,
+    match="'Config' doesn't have a parameter named 'no_such_setting'",
+  ):
+    configs.parse_gin(None, ['Config.no_such_setting = 3'])
+
+
+def test_missing_gin_file():
+  with pytest.raises(configs.ConfigError, match='not found'):
+    configs.parse_gin(['/nonexistent.gin'], None)
+
+
+def test_load_config_writes_operative_config(tmp_path):
+  configs.parse_gin(None, ['Config.max_steps = 7'])
+  configs.load_config(save_dir=str(tmp_path))
+  text = (tmp_path / 'config.gin').read_text()
+  assert 'max_steps = 7' in text

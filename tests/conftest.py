@@ -1,0 +1,37 @@
+"""Shared fixtures: a tiny analytic scene and the debug configuration."""
+
+import os
+import sys
+
+import pytest
+
+sys.path.insert(0, os.path.dirname(__file__))
+
+import scene_fixtures  # noqa: E402
+
+from nerfocus_jax import configs  # noqa: E402
+
+DEBUG_GIN = os.path.join(configs.REPO_DIR, 'gin_configs', 'debug.gin')
+
+
+@pytest.fixture(scope='session')
+def tiny_scene(tmp_path_factory):
+  """A 16x16 Blender-layout scene with 12 train and 2 test views."""
+  path = tmp_path_factory.mktemp('tiny_scene')
+  return scene_fixtures.make_tiny_blender_scene(str(path))
+
+
+@pytest.fixture
+def debug_config(tiny_scene, tmp_path):
+  """The debug config on the tiny scene, training into tmp_path."""
+
+  def make(*bindings):
+    configs.parse_gin(
+      [DEBUG_GIN],
+      list(bindings),
+      data_dir=tiny_scene,
+      train_dir=str(tmp_path / 'run'),
+    )
+    return configs.load_config()
+
+  return make

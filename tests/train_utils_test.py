@@ -1,0 +1,112 @@
+"""Tests for train_utils.py: the jitted P-training step and rendering."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nerfocus_jax import datasets
+from nerfocus_jax import train_utils
+
+
+def _setup(config):
+  dataset = datasets.load_dataset('train', config)
+  model, state, lr_fn = train_utils.create_train_state(
+    jax.random.PRNGKey(0), dataset, config
+  )
+  step = train_utils.create_train_step(model, config, lr_fn)
+  data = jax.device_put(train_utils.make_train_data(dataset, config))
+  return dataset, model, state, step, data
+
+
+def _indices(step, data, batch_size):
+  rng = np.random.default_rng([0, step])
+  return rng.integers(0, data.rays.origins.shape[0], batch_size, np.int32)
+
+
+def test_two_steps_finite_and_advance(debug_config):
+  config = debug_config()
+  _, _, state, train_step, data = _setup(config)
+  rng = jax.random.PRNGKey(1)
+  for i in range(2):
+    state, stats, rng = train_step(
+      rng, state, data, _indices(i, data, config.batch_size)
+    )
+    assert np.isfinite(float(stats['loss']))
+    assert int(stats['finite']) == 1
+  assert int(state.step) == 2
+
+
+def test_one_compiled_step_serves_every_kernel(debug_config):
+  config = debug_config()
+  _, _, state, train_step, data = _setup(config)
+  kernels = set()
+  rng = jax.random.PRNGKey(2)
+  for i in range(12):
+    state, stats, rng = train_step(
+      rng, state, data, _indices(i, data, config.batch_size)
+    )
+    kernels.add(int(stats['kernel']))
+  assert kernels == {0, 1}
+  assert train_step._cache_size() == 1
+
+
+def test_kernel_draws_follow_probabilities(debug_config):
+  config = debug_config(
+    'Config.blur_kernel_sizes = (1, 3, 7)',
+    'Config.blur_kernel_probs = (0.6, 0.3, 0.1)',
+  )
+  dataset = datasets.load_dataset('train', config)
+  data = train_utils.make_train_data(dataset, config)
+  keys = jax.random.split(jax.random.PRNGKey(0), 20000)
+  draws = jax.vmap(
+    lambda k: jax.random.categorical(k, jnp.asarray(data.kernel_logits))
+  )(keys)
+  freq = np.bincount(np.asarray(draws), minlength=3) / len(keys)
+  np.testing.assert_allclose(freq, [0.6, 0.3, 0.1], atol=0.015)
+  # Wider kernels widen the cones; the 1x1 kernel leaves them alone.
+  assert data.radius_scales[0] == 1.0
+  assert np.all(np.diff(data.radius_scales) > 0)
+  # The targets of kernel 0 are the images themselves.
+  np.testing.assert_allclose(data.images[0], dataset.images.reshape(-1, 3))
+
+
+def test_loss_falls(debug_config):
+  config = debug_config('Config.max_steps = 120', 'Config.batch_size = 128')
+  _, _, state, train_step, data = _setup(config)
+  rng = jax.random.PRNGKey(3)
+  losses = []
+  for i in range(120):
+    state, stats, rng = train_step(
+      rng, state, data, _indices(i, data, config.batch_size)
+    )
+    losses.append(float(stats['mse']))
+  assert np.mean(losses[-20:]) < 0.6 * np.mean(losses[:10])
+
+
+def test_nonfinite_step_is_skipped(debug_config):
+  config = debug_config()
+  _, _, state, train_step, data = _setup(config)
+  bad = data.replace(images=data.images.at[:, :].set(jnp.nan))
+  params_before = jax.device_get(state.params)
+  state, stats, _ = train_step(
+    jax.random.PRNGKey(0), state, bad, _indices(0, data, config.batch_size)
+  )
+  assert int(stats['finite']) == 0
+  params_after = jax.device_get(state.params)
+  for a, b in zip(
+    jax.tree.leaves(params_before), jax.tree.leaves(params_after), strict=True
+  ):
+    np.testing.assert_array_equal(a, b)
+  assert int(state.step) == 1 or int(state.step) == 0
+
+
+def test_render_image_chunks_match_one_call(debug_config):
+  config = debug_config('Config.render_chunk_size = 100')
+  dataset, model, state, _, _ = _setup(config)
+  render_fn = train_utils.create_render_fn(model, config)
+  rays = jax.tree.map(lambda x: x[0], dataset.rays)
+  chunked = train_utils.render_image(render_fn, state.params, rays, 100)
+  whole = train_utils.render_image(render_fn, state.params, rays, 256)
+  assert chunked['rgb'].shape == (16, 16, 3)
+  np.testing.assert_allclose(chunked['rgb'], whole['rgb'], atol=1e-5)
+  assert np.all(np.isfinite(chunked['depth']))

@@ -1,0 +1,183 @@
+"""Trains NeRFocus with P-training on a scene.
+
+  python train.py --gin_configs=gin_configs/demo.gin --data_dir=DIR \
+    --train_dir=DIR [--gin_bindings='Config.max_steps = 2000']
+
+With no flags it trains gin_configs/demo.gin on the bundled demo scene.
+"""
+
+import os
+import signal
+import sys
+import time
+
+from absl import app
+from absl import flags
+from absl import logging
+import gin
+import jax
+import numpy as np
+import tensorboardX
+import tqdm
+
+from nerfocus_jax import checkpoints
+from nerfocus_jax import cli
+from nerfocus_jax import configs
+from nerfocus_jax import datasets
+from nerfocus_jax import image
+from nerfocus_jax import models
+from nerfocus_jax import train_utils
+
+configs.define_common_flags()
+FLAGS = flags.FLAGS
+
+
+class NonFiniteError(ValueError):
+  """Too many consecutive steps had a non-finite loss or gradient."""
+
+
+class _StopRequest:
+  """Records SIGINT/SIGTERM so the loop can checkpoint and exit cleanly."""
+
+  def __init__(self):
+    self.signal_name = None
+
+  def __call__(self, signum, frame):  # noqa: ARG002
+    self.signal_name = signal.Signals(signum).name
+
+
+def _eval_image(render_fn, params, test_dataset, config):
+  """Renders the first test image at A = 0 and kernel 1."""
+  rays = jax.tree.map(lambda x: x[0], test_dataset.rays)
+  out = train_utils.render_image(
+    render_fn, params, rays, config.render_chunk_size
+  )
+  psnr = float(image.compute_psnr(out['rgb'], test_dataset.images[0]))
+  return out, psnr
+
+
+@cli.exit_on_user_error('train.py')
+def main(argv):
+  """Loads the scene, builds the model and trains it, resuming if possible."""
+  del argv
+  logging.set_verbosity(logging.WARNING)
+  config = cli.setup_config(FLAGS)
+  os.makedirs(config.train_dir, exist_ok=True)
+  dataset = datasets.load_dataset('train', config)
+  test_dataset = datasets.load_dataset('test', config)
+  print(f'train: {datasets.describe(dataset)}', file=sys.stderr)
+
+  base_rng = jax.random.PRNGKey(config.seed)
+  init_rng, base_rng = jax.random.split(base_rng)
+  model, state, lr_fn = train_utils.create_train_state(
+    init_rng, dataset, config
+  )
+  checkpoints.check_compatible(
+    config.train_dir, checkpoints.model_signature(model)
+  )
+  # The operative config, after every configurable has been built.
+  configs.load_config(save_dir=config.train_dir)
+  num_params = models.num_params(state.params)
+
+  mgr = checkpoints.manager(config.train_dir, config.keep_checkpoints)
+  state, restored_step = checkpoints.restore_latest(mgr, state)
+  start_step = 0 if restored_step is None else int(state.step)
+  if restored_step is not None:
+    print(f'resuming from step {start_step}', file=sys.stderr)
+
+  train_step = train_utils.create_train_step(model, config, lr_fn)
+  render_fn = train_utils.create_render_fn(model, config)
+  data = jax.device_put(train_utils.make_train_data(dataset, config))
+  num_pixels = data.rays.origins.shape[0]
+  writer = tensorboardX.SummaryWriter(config.train_dir)
+  writer.add_text('gin_config', gin.config_str().replace('\n', '  \n'))
+
+  stop = _StopRequest()
+  signal.signal(signal.SIGINT, stop)
+  signal.signal(signal.SIGTERM, stop)
+
+  bar = tqdm.tqdm(
+    total=config.max_steps,
+    initial=start_step,
+    desc='train',
+    dynamic_ncols=True,
+    mininterval=1.0 if sys.stderr.isatty() else 30.0,
+  )
+  print(
+    f'model: {num_params} parameters; {config.max_steps} steps of '
+    f'{config.batch_size} rays',
+    file=sys.stderr,
+  )
+  nonfinite_run = 0
+  pending_finite = None
+  last_time, last_step = time.time(), start_step
+  step = start_step
+  last_step_to_run = config.max_steps
+  if config.stop_at_step > 0:
+    last_step_to_run = min(config.stop_at_step, config.max_steps)
+  for step in range(start_step + 1, last_step_to_run + 1):
+    # Per-step draws depend on (seed, step) only, so a resumed run repeats
+    # exactly what an uninterrupted one would have done.
+    host_rng = np.random.default_rng([config.seed, step])
+    indices = host_rng.integers(0, num_pixels, config.batch_size, np.int32)
+    step_rng = jax.random.fold_in(base_rng, step)
+    state, stats, _ = train_step(step_rng, state, data, indices)
+
+    is_last = step == last_step_to_run
+    if step % config.print_every == 0 or is_last or stop.signal_name:
+      stats = jax.device_get(stats)
+      now = time.time()
+      rays_per_sec = (step - last_step) * config.batch_size / (now - last_time)
+      last_time, last_step = now, step
+      bar.set_postfix(
+        loss=f'{stats["loss"]:.4f}',
+        psnr=f'{stats["psnr"]:.2f}',
+        rays_s=f'{rays_per_sec:.0f}',
+      )
+      for name in ('loss', 'psnr', 'lr', 'kernel'):
+        writer.add_scalar(f'train/{name}', float(stats[name]), step)
+      writer.add_scalar('train/rays_per_sec', rays_per_sec, step)
+    # Check the previous step's finiteness, which is ready by now, so the
+    # host never waits on the step it has just dispatched.
+    if pending_finite is not None and not int(pending_finite[1]):
+      nonfinite_run += 1
+      writer.add_scalar('train/nonfinite_steps', nonfinite_run, step)
+      if nonfinite_run >= config.max_nonfinite_steps:
+        bar.close()
+        raise NonFiniteError(
+          f'{nonfinite_run} consecutive non-finite steps, the last at step '
+          f'{pending_finite[0]}; stopping (see Config.max_nonfinite_steps)'
+        )
+    elif pending_finite is not None:
+      nonfinite_run = 0
+    pending_finite = (step, stats['finite'])
+    bar.update(1)
+
+    if config.eval_every > 0 and step % config.eval_every == 0 or is_last:
+      out, psnr = _eval_image(render_fn, state.params, test_dataset, config)
+      writer.add_image('eval/rgb', out['rgb'].clip(0, 1), step, None, 'HWC')
+      writer.add_scalar('eval/psnr_test0', psnr, step)
+    if step % config.checkpoint_every == 0 or is_last or stop.signal_name:
+      checkpoints.save(mgr, step, state)
+    if stop.signal_name:
+      bar.close()
+      print(
+        f'{stop.signal_name}: saved checkpoint at step {step} in '
+        f'{os.path.join(config.train_dir, checkpoints.CHECKPOINT_SUBDIR)}',
+        file=sys.stderr,
+      )
+      mgr.close()
+      writer.close()
+      sys.exit(130 if stop.signal_name == 'SIGINT' else 143)
+  bar.close()
+  if step == start_step and start_step >= last_step_to_run:
+    print(f'already trained to step {start_step}', file=sys.stderr)
+  mgr.close()
+  writer.close()
+  print(
+    f'done: step {step}, checkpoints in {config.train_dir}', file=sys.stderr
+  )
+
+
+if __name__ == '__main__':
+  app.run(main)
