@@ -29,6 +29,8 @@ setuptools.setup(
       'ruff>=0.6',
     ],
     'bench': ['matplotlib>=3.7'],
-    'scenes': ['bpy>=4.2'],
+    # Blender pins numpy<2 while jax needs numpy>=2: install this extra in
+    # its own virtual environment (see README.md, 'Scenes').
+    'scenes': ['bpy>=4.2', 'OpenEXR>=3.2', 'pillow>=10'],
   },
 )

@@ -203,9 +203,7 @@ def load_config(save_dir: Optional[str] = None) -> Config:
     raise ConfigError(f'bad gin binding for Config: {e}') from e
   # A relative data_dir that is not below the working directory is taken
   # relative to the repository (where the bundled scenes live).
-  if not os.path.isabs(config.data_dir) and not os.path.exists(
-    config.data_dir
-  ):
+  if not os.path.isabs(config.data_dir) and not os.path.exists(config.data_dir):
     in_repo = os.path.join(REPO_DIR, config.data_dir)
     if os.path.exists(in_repo):
       config = dataclasses.replace(config, data_dir=in_repo)

@@ -4,28 +4,66 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-# Beyond this magnitude float32 sin/cos lose all precision: wrap first.
-_TRIG_WRAP = 100 * np.pi
-
 
 def matmul(a: jax.Array, b: jax.Array) -> jax.Array:
   """jnp.matmul at full float32 precision (TPU/GPU default to bfloat16)."""
   return jnp.matmul(a, b, precision=jax.lax.Precision.HIGHEST)
 
 
-def _safe_trig(x: jax.Array, fn) -> jax.Array:
-  """Applies fn to x after wrapping large |x| into [0, 100 pi)."""
-  return fn(jnp.where(jnp.abs(x) < _TRIG_WRAP, x, x % _TRIG_WRAP))
+def _split_8_bits(value: float) -> float:
+  """value rounded to 8 significant bits."""
+  exponent = np.floor(np.log2(abs(value))) - 7
+  return float(np.round(value / 2**exponent) * 2**exponent)
+
+
+# Cody-Waite split of 2 pi in three parts: the first two have 8 significant
+# bits, so k * part is exact in float32 for |k| < 2^16, and the reduction
+# x - k 2 pi loses nothing beyond the rounding of x itself.
+_TWO_PI_A = _split_8_bits(2 * np.pi)
+_TWO_PI_B = _split_8_bits(2 * np.pi - _TWO_PI_A)
+_TWO_PI_C = np.float32(2 * np.pi - _TWO_PI_A - _TWO_PI_B)
+_TWO_PI_A, _TWO_PI_B = np.float32(_TWO_PI_A), np.float32(_TWO_PI_B)
+# Taylor coefficients of sin(r) / r in r^2, highest first; on [-pi/2, pi/2]
+# the r^15 remainder is below 6e-8.
+_SIN_COEFFS = tuple(
+  np.float32((-1) ** k / float(np.prod(np.arange(1, 2 * k + 2))))
+  for k in range(6, -1, -1)
+)
 
 
 def safe_sin(x: jax.Array) -> jax.Array:
-  """jnp.sin, accurate for large inputs (mip-NeRF math.safe_sin)."""
-  return _safe_trig(x, jnp.sin)
+  """sin(x) by explicit range reduction and a polynomial, for float32.
+
+  XLA's CPU sin is an order of magnitude slower than a few fused
+  multiply-adds and dominates the positional encodings, so: reduce x to
+  r in [-pi, pi] (Cody-Waite), fold to [-pi/2, pi/2] with sin(pi - r) =
+  sin(r), and evaluate the Taylor polynomial. Absolute error is below 5e-7
+  for |x| < 4e5 (2^16 turns), and the result stays in [-1, 1] for any finite x (the
+  folded argument is clamped), like mip-NeRF's math.safe_sin.
+
+  Args:
+    x: [...] any float32 array.
+
+  Returns:
+    [...] sin(x).
+  """
+  x = jnp.asarray(x)
+  k = jnp.round(x * np.float32(1 / (2 * np.pi)))
+  r = ((x - k * _TWO_PI_A) - k * _TWO_PI_B) - k * _TWO_PI_C
+  half_pi = np.float32(np.pi / 2)
+  r = jnp.where(r > half_pi, np.float32(np.pi) - r, r)
+  r = jnp.where(r < -half_pi, np.float32(-np.pi) - r, r)
+  r = jnp.clip(r, -half_pi, half_pi)
+  r2 = r * r
+  poly = jnp.full_like(r, _SIN_COEFFS[0])
+  for c in _SIN_COEFFS[1:]:
+    poly = poly * r2 + c
+  return poly * r
 
 
 def safe_cos(x: jax.Array) -> jax.Array:
-  """jnp.cos, accurate for large inputs (mip-NeRF math.safe_cos)."""
-  return _safe_trig(x, jnp.cos)
+  """cos(x) = sin(x + pi / 2), with safe_sin's accuracy."""
+  return safe_sin(jnp.asarray(x) + np.float32(np.pi / 2))
 
 
 def safe_div(n: jax.Array, d: jax.Array, eps: float = 1e-30) -> jax.Array:

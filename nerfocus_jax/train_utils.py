@@ -160,7 +160,8 @@ def create_train_step(
     rng, kernel_key, render_key = jax.random.split(rng, 3)
     kernel = jax.random.categorical(kernel_key, data.kernel_logits)
     rays = jax.tree.map(lambda x: x[indices], data.rays)
-    target = data.images[kernel][indices]
+    # One gather (kernel, pixel): never materialise a whole kernel slice.
+    target = data.images[kernel, indices]
     radius_scale = data.radius_scales[kernel]
 
     def loss_fn(params):

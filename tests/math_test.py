@@ -1,15 +1,30 @@
 """Tests for math.py."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from nerfocus_jax import math
 
 
-def test_safe_sin_large_inputs():
-  x = jnp.array([10.0, 1e3, 1e4], jnp.float32)
-  ref = np.sin(np.float64(np.asarray(x)))
-  np.testing.assert_allclose(math.safe_sin(x), ref, atol=2e-3)
+def test_safe_sin_accuracy_and_large_inputs():
+  x = np.concatenate(
+    [
+      np.linspace(-10, 10, 100_001),
+      np.random.default_rng(0).uniform(-4e5, 4e5, 100_000),
+    ]
+  ).astype(np.float32)
+  ref = np.sin(x.astype(np.float64))
+  np.testing.assert_allclose(math.safe_sin(jnp.array(x)), ref, atol=5e-7)
+  np.testing.assert_allclose(
+    math.safe_cos(jnp.array(x[:100_001])),
+    np.cos(x[:100_001].astype(np.float64)),
+    atol=5e-7,
+  )
+  grad = jax.grad(lambda v: jnp.sum(math.safe_sin(v)))(jnp.array(x[:1000]))
+  np.testing.assert_allclose(
+    grad, np.cos(x[:1000].astype(np.float64)), atol=1e-6
+  )
   huge = math.safe_sin(jnp.array([1e9, -1e12, 3e20], jnp.float32))
   assert np.all(np.isfinite(huge)) and np.all(np.abs(huge) <= 1)
 
