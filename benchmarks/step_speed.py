@@ -34,7 +34,7 @@ CONFIGS = {
 
 
 def synthetic_rays(n, rng):
-  """n random rays of an object scene (t in [2, 6], lens off)."""
+  """Draws n random rays of an object scene (t in [2, 6], lens off)."""
   dirs = rng.normal(size=(n, 3)).astype(np.float32)
   dirs[:, 2] = -1.0
   ones = np.ones((n, 1), np.float32)

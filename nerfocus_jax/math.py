@@ -11,7 +11,7 @@ def matmul(a: jax.Array, b: jax.Array) -> jax.Array:
 
 
 def _split_8_bits(value: float) -> float:
-  """value rounded to 8 significant bits."""
+  """Rounds value to 8 significant bits."""
   exponent = np.floor(np.log2(abs(value))) - 7
   return float(np.round(value / 2**exponent) * 2**exponent)
 
@@ -38,8 +38,8 @@ def safe_sin(x: jax.Array) -> jax.Array:
   multiply-adds and dominates the positional encodings, so: reduce x to
   r in [-pi, pi] (Cody-Waite), fold to [-pi/2, pi/2] with sin(pi - r) =
   sin(r), and evaluate the Taylor polynomial. Absolute error is below 5e-7
-  for |x| < 4e5 (2^16 turns), and the result stays in [-1, 1] for any finite x (the
-  folded argument is clamped), like mip-NeRF's math.safe_sin.
+  for |x| < 4e5 (2^16 turns), and the result stays in [-1, 1] for any
+  finite x (the folded argument is clamped), like mip-NeRF's safe_sin.
 
   Args:
     x: [...] any float32 array.
