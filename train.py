@@ -27,6 +27,7 @@ from nerfocus_jax import datasets
 from nerfocus_jax import image
 from nerfocus_jax import models
 from nerfocus_jax import train_utils
+from nerfocus_jax import utils
 
 configs.define_common_flags()
 FLAGS = flags.FLAGS
@@ -54,6 +55,14 @@ def _eval_image(render_fn, params, test_dataset, config):
   )
   psnr = float(image.compute_psnr(out['rgb'], test_dataset.images[0]))
   return out, psnr
+
+
+def _record_timing(train_dir, from_step, to_step, seconds):
+  """Appends this run's training-loop time to TRAIN_DIR/timing.json."""
+  path = os.path.join(train_dir, 'timing.json')
+  runs = utils.load_json(path) if os.path.isfile(path) else []
+  runs.append({'from_step': from_step, 'to_step': to_step, 'seconds': seconds})
+  utils.save_json(path, runs)
 
 
 @cli.exit_on_user_error('train.py')
@@ -112,6 +121,7 @@ def main(argv):
   pending_finite = None
   last_time, last_step = time.time(), start_step
   step = start_step
+  loop_start = time.time()
   last_step_to_run = config.max_steps
   if config.stop_at_step > 0:
     last_step_to_run = min(config.stop_at_step, config.max_steps)
@@ -133,6 +143,7 @@ def main(argv):
         loss=f'{stats["loss"]:.4f}',
         psnr=f'{stats["psnr"]:.2f}',
         rays_s=f'{rays_per_sec:.0f}',
+        refresh=False,
       )
       for name in ('loss', 'psnr', 'lr', 'kernel'):
         writer.add_scalar(f'train/{name}', float(stats[name]), step)
@@ -170,6 +181,7 @@ def main(argv):
       writer.close()
       sys.exit(130 if stop.signal_name == 'SIGINT' else 143)
   bar.close()
+  _record_timing(config.train_dir, start_step, step, time.time() - loop_start)
   if step == start_step and start_step >= last_step_to_run:
     print(f'already trained to step {start_step}', file=sys.stderr)
   mgr.close()

@@ -1,0 +1,57 @@
+"""Helpers shared by the benchmark scripts: training runs, loading, timing."""
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import jax
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RESULTS = os.path.join(REPO, 'benchmarks', 'results')
+sys.path.insert(0, REPO)
+
+
+def machine() -> str:
+  """A short description of this machine for the reports."""
+  return (
+    f'{platform.machine()}, {os.cpu_count()} cores, '
+    f'{jax.devices()[0].platform}, jax {jax.__version__}'
+  )
+
+
+def has_checkpoint(train_dir: str) -> bool:
+  """Whether train_dir holds at least one finished checkpoint."""
+  ckpt = os.path.join(train_dir, 'checkpoints')
+  return os.path.isdir(ckpt) and any(s.isdigit() for s in os.listdir(ckpt))
+
+
+def train(gin_files, bindings, data_dir, train_dir, log=None) -> float:
+  """Runs train.py unless train_dir is already trained; returns seconds."""
+  if has_checkpoint(train_dir):
+    return float('nan')
+  cmd = [sys.executable, os.path.join(REPO, 'train.py')]
+  cmd += [f'--gin_configs={g}' for g in gin_files]
+  cmd += [f'--gin_bindings={b}' for b in bindings]
+  cmd += [f'--data_dir={data_dir}', f'--train_dir={train_dir}']
+  start = time.time()
+  with open(log or os.devnull, 'w') as f:
+    subprocess.run(cmd, check=True, stdout=f, stderr=subprocess.STDOUT)
+  return time.time() - start
+
+
+def run_eval(gin_files, bindings, data_dir, train_dir, defocus=False):
+  """Runs eval.py; returns the metrics dict it wrote."""
+  cmd = [sys.executable, os.path.join(REPO, 'eval.py')]
+  cmd += [f'--gin_configs={g}' for g in gin_files]
+  cmd += [f'--gin_bindings={b}' for b in bindings]
+  cmd += [f'--data_dir={data_dir}', f'--train_dir={train_dir}']
+  if defocus:
+    cmd.append('--defocus')
+  subprocess.run(
+    cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+  )
+  with open(os.path.join(train_dir, 'eval', 'metrics.json')) as f:
+    return json.load(f)
