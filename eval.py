@@ -23,11 +23,13 @@ from nerfocus_jax import configs
 from nerfocus_jax import datasets
 from nerfocus_jax import image
 from nerfocus_jax import models
+from nerfocus_jax import parallel
 from nerfocus_jax import train_utils
 from nerfocus_jax import utils
 from nerfocus_jax import vis
 
 configs.define_common_flags()
+cli.define_distributed_flags()
 flags.DEFINE_bool(
   'defocus', False, 'Also render and score the defocus ground truth.'
 )
@@ -35,12 +37,12 @@ FLAGS = flags.FLAGS
 
 
 def score_images(
-  render_fn, params, rays, targets, names, config, out_dir, desc
+  render_fn, params, rays, targets, names, config, out_dir, desc, mesh
 ):
   """Renders every image of rays [M, H, W] and scores it against targets.
 
   Returns:
-    A list of per-image dicts (name, psnr, ssim, seconds) and the renders.
+    A list of per-image dicts (name, psnr, ssim, seconds).
   """
   ssim_fn = jax.jit(image.compute_ssim)
   os.makedirs(out_dir, exist_ok=True)
@@ -52,6 +54,7 @@ def score_images(
       params,
       jax.tree.map(lambda x, i=i: x[i], rays),
       config.render_chunk_size,
+      mesh=mesh,
     )
     seconds = time.time() - start
     rgb = np.clip(out['rgb'], 0, 1)
@@ -98,6 +101,7 @@ def main(argv):
   """Renders the test split (and the defocus GT) and writes metrics.json."""
   del argv
   logging.set_verbosity(logging.WARNING)
+  cli.maybe_initialize_distributed(FLAGS)
   config = cli.setup_config(FLAGS)
   test = datasets.load_dataset('test', config)
   defocus = datasets.load_defocus(config) if FLAGS.defocus else None
@@ -106,7 +110,8 @@ def main(argv):
       f'{config.data_dir}: --defocus given but the scene has no defocus '
       'ground truth (transforms_test_defocus.json or defocus.json)'
     )
-  model, params, step = cli.load_trained_model(config, test)
+  mesh = parallel.make_mesh()
+  model, params, step = cli.load_trained_model(config, test, mesh)
   render_fn = train_utils.create_render_fn(model, config)
   eval_dir = os.path.join(config.train_dir, 'eval')
 
@@ -123,6 +128,7 @@ def main(argv):
     config,
     os.path.join(eval_dir, f'step_{step}'),
     'test (A = 0)',
+    mesh,
   )
   metrics = {'step': step, 'num_params': models.num_params(params)}
   metrics.update(summarise(per_image))
@@ -141,6 +147,7 @@ def main(argv):
       config,
       os.path.join(eval_dir, f'step_{step}_defocus'),
       'defocus',
+      mesh,
     )
     for r, aperture, focus in zip(
       per_frame, defocus.apertures_file, defocus.focus_dists_file, strict=True

@@ -28,10 +28,12 @@ from nerfocus_jax import configs
 from nerfocus_jax import datasets
 from nerfocus_jax import image
 from nerfocus_jax import lens
+from nerfocus_jax import parallel
 from nerfocus_jax import train_utils
 from nerfocus_jax import utils
 
 configs.define_common_flags()
+cli.define_distributed_flags()
 flags.DEFINE_enum(
   'mode',
   'focus_sweep',
@@ -65,8 +67,9 @@ DEFAULT_MAX_COC_PX = 10.0
 class Renderer:
   """Renders full images of a trained model at given poses and lens."""
 
-  def __init__(self, config, test, model, params):
+  def __init__(self, config, test, model, params, mesh):
     self.config = config
+    self.mesh = mesh
     self.test = test
     self.params = params
     self.render_fn = train_utils.create_render_fn(model, config)
@@ -83,7 +86,11 @@ class Renderer:
       focus_dist=self.to_scene(focus_dist),
     )
     return train_utils.render_image(
-      self.render_fn, self.params, rays, self.config.render_chunk_size
+      self.render_fn,
+      self.params,
+      rays,
+      self.config.render_chunk_size,
+      mesh=self.mesh,
     )
 
   def metric_depth(self, out):
@@ -248,6 +255,7 @@ def main(argv):
   """Renders the requested videos."""
   del argv
   logging.set_verbosity(logging.WARNING)
+  cli.maybe_initialize_distributed(FLAGS)
   if FLAGS.num_frames < 1:
     raise ValueError(f'--num_frames must be >= 1, got {FLAGS.num_frames}')
   if not 0 <= FLAGS.quality <= 10:
@@ -258,8 +266,9 @@ def main(argv):
     parse_focus_pixel(FLAGS.focus_pixel, test.width, test.height)
   if FLAGS.aperture is not None and FLAGS.aperture < 0:
     raise ValueError(f'--aperture must be >= 0, got {FLAGS.aperture}')
-  model, params, _ = cli.load_trained_model(config, test)
-  renderer = Renderer(config, test, model, params)
+  mesh = parallel.make_mesh()
+  model, params, _ = cli.load_trained_model(config, test, mesh)
+  renderer = Renderer(config, test, model, params, mesh)
   n = FLAGS.num_frames
 
   if FLAGS.mode == 'path':

@@ -26,15 +26,29 @@ from nerfocus_jax import configs
 from nerfocus_jax import datasets
 from nerfocus_jax import image
 from nerfocus_jax import models
+from nerfocus_jax import parallel
 from nerfocus_jax import train_utils
 from nerfocus_jax import utils
 
 configs.define_common_flags()
+cli.define_distributed_flags()
 FLAGS = flags.FLAGS
 
 
 class NonFiniteError(ValueError):
   """Too many consecutive steps had a non-finite loss or gradient."""
+
+
+def _ignore(*_args, **_kwargs):
+  """Accepts anything and does nothing."""
+
+
+class _NullWriter:
+  """Stands in for the TensorBoard writer on processes other than 0."""
+
+  def __getattr__(self, name):
+    del name
+    return _ignore
 
 
 class _StopRequest:
@@ -47,11 +61,11 @@ class _StopRequest:
     self.signal_name = signal.Signals(signum).name
 
 
-def _eval_image(render_fn, params, test_dataset, config):
+def _eval_image(render_fn, params, test_dataset, config, mesh):
   """Renders the first test image at A = 0 and kernel 1."""
   rays = jax.tree.map(lambda x: x[0], test_dataset.rays)
   out = train_utils.render_image(
-    render_fn, params, rays, config.render_chunk_size
+    render_fn, params, rays, config.render_chunk_size, mesh=mesh
   )
   psnr = float(image.compute_psnr(out['rgb'], test_dataset.images[0]))
   return out, psnr
@@ -70,7 +84,11 @@ def main(argv):
   """Loads the scene, builds the model and trains it, resuming if possible."""
   del argv
   logging.set_verbosity(logging.WARNING)
+  cli.maybe_initialize_distributed(FLAGS)
   config = cli.setup_config(FLAGS)
+  mesh = parallel.make_mesh()
+  parallel.check_batch_size(config.batch_size, mesh, 'Config.batch_size')
+  is_main = jax.process_index() == 0
   os.makedirs(config.train_dir, exist_ok=True)
   dataset = datasets.load_dataset('train', config)
   test_dataset = datasets.load_dataset('test', config)
@@ -88,6 +106,8 @@ def main(argv):
   configs.load_config(save_dir=config.train_dir)
   num_params = models.num_params(state.params)
 
+  # Parameters and optimiser state live on every device.
+  state = parallel.replicate(mesh, state)
   mgr = checkpoints.manager(config.train_dir, config.keep_checkpoints)
   state, restored_step = checkpoints.restore_latest(mgr, state)
   start_step = 0 if restored_step is None else int(state.step)
@@ -96,9 +116,11 @@ def main(argv):
 
   train_step = train_utils.create_train_step(model, config, lr_fn)
   render_fn = train_utils.create_render_fn(model, config)
-  data = jax.device_put(train_utils.make_train_data(dataset, config))
+  data = parallel.replicate(mesh, train_utils.make_train_data(dataset, config))
   num_pixels = data.rays.origins.shape[0]
-  writer = tensorboardX.SummaryWriter(config.train_dir)
+  writer = (
+    tensorboardX.SummaryWriter(config.train_dir) if is_main else _NullWriter()
+  )
   writer.add_text('gin_config', gin.config_str().replace('\n', '  \n'))
 
   stop = _StopRequest()
@@ -110,11 +132,12 @@ def main(argv):
     initial=start_step,
     desc='train',
     dynamic_ncols=True,
+    disable=not is_main,
     mininterval=1.0 if sys.stderr.isatty() else 30.0,
   )
   print(
     f'model: {num_params} parameters; {config.max_steps} steps of '
-    f'{config.batch_size} rays',
+    f'{config.batch_size} rays on {mesh.devices.size} device(s)',
     file=sys.stderr,
   )
   nonfinite_run = 0
@@ -130,7 +153,9 @@ def main(argv):
     # exactly what an uninterrupted one would have done.
     host_rng = np.random.default_rng([config.seed, step])
     indices = host_rng.integers(0, num_pixels, config.batch_size, np.int32)
-    step_rng = jax.random.fold_in(base_rng, step)
+    # Every process draws the same global batch and keeps its own slice.
+    indices = parallel.shard_batch(mesh, indices)
+    step_rng = parallel.replicate(mesh, jax.random.fold_in(base_rng, step))
     state, stats, _ = train_step(step_rng, state, data, indices)
 
     is_last = step == last_step_to_run
@@ -165,7 +190,9 @@ def main(argv):
     bar.update(1)
 
     if config.eval_every > 0 and step % config.eval_every == 0 or is_last:
-      out, psnr = _eval_image(render_fn, state.params, test_dataset, config)
+      out, psnr = _eval_image(
+        render_fn, state.params, test_dataset, config, mesh
+      )
       writer.add_image('eval/rgb', out['rgb'].clip(0, 1), step, None, 'HWC')
       writer.add_scalar('eval/psnr_test0', psnr, step)
     if step % config.checkpoint_every == 0 or is_last or stop.signal_name:
@@ -181,7 +208,8 @@ def main(argv):
       writer.close()
       sys.exit(130 if stop.signal_name == 'SIGINT' else 143)
   bar.close()
-  _record_timing(config.train_dir, start_step, step, time.time() - loop_start)
+  if is_main:
+    _record_timing(config.train_dir, start_step, step, time.time() - loop_start)
   if step == start_step and start_step >= last_step_to_run:
     print(f'already trained to step {start_step}', file=sys.stderr)
   mgr.close()

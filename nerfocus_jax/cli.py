@@ -4,11 +4,13 @@ from collections.abc import Callable
 import functools
 import sys
 
+from absl import flags
 import jax
 
 from nerfocus_jax import checkpoints
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
+from nerfocus_jax import parallel
 from nerfocus_jax import train_utils
 
 # Errors a user can cause and fix: they print one line, not a traceback.
@@ -39,6 +41,30 @@ def exit_on_user_error(prog: str) -> Callable:
   return decorator
 
 
+def define_distributed_flags():
+  """Flags for multi-host training (jax.distributed.initialize)."""
+  flags.DEFINE_string(
+    'coordinator_address', None, 'host:port of process 0 (multi-host only).'
+  )
+  flags.DEFINE_integer('num_processes', None, 'Number of processes (hosts).')
+  flags.DEFINE_integer('process_id', None, 'This process, 0..N-1.')
+
+
+def maybe_initialize_distributed(flag_values):
+  """Calls jax.distributed.initialize when --coordinator_address is set."""
+  if flag_values.coordinator_address is None:
+    return
+  if flag_values.num_processes is None or flag_values.process_id is None:
+    raise configs.ConfigError(
+      '--coordinator_address needs --num_processes and --process_id'
+    )
+  jax.distributed.initialize(
+    coordinator_address=flag_values.coordinator_address,
+    num_processes=flag_values.num_processes,
+    process_id=flag_values.process_id,
+  )
+
+
 def setup_config(flag_values) -> configs.Config:
   """Parses --gin_configs/--gin_bindings/--data_dir/--train_dir.
 
@@ -57,12 +83,13 @@ def setup_config(flag_values) -> configs.Config:
   return configs.load_config()
 
 
-def load_trained_model(config: configs.Config, dataset) -> tuple:
+def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
   """Builds the model and restores the latest checkpoint's parameters.
 
   Args:
     config: the run configuration (train_dir, seed).
     dataset: any Dataset of the scene (traces the shapes).
+    mesh: if given, the parameters are restored replicated over it.
 
   Returns:
     (model, params, step).
@@ -76,6 +103,8 @@ def load_trained_model(config: configs.Config, dataset) -> tuple:
   checkpoints.check_compatible(
     config.train_dir, checkpoints.model_signature(model)
   )
+  if mesh is not None:
+    state = parallel.replicate(mesh, state)
   mgr = checkpoints.manager(config.train_dir, config.keep_checkpoints)
   state, step = checkpoints.restore_latest(mgr, state)
   mgr.close()

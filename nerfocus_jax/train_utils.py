@@ -17,6 +17,7 @@ from nerfocus_jax import image
 from nerfocus_jax import lens
 from nerfocus_jax import math
 from nerfocus_jax import models
+from nerfocus_jax import parallel
 from nerfocus_jax import utils
 
 
@@ -230,22 +231,28 @@ def render_image(
   rays: utils.Rays,
   chunk_size: int,
   progress: Optional[Callable[[int, int], None]] = None,
+  mesh: Optional[Any] = None,
 ) -> dict[str, np.ndarray]:
   """Renders rays of any batch shape in fixed-size chunks.
 
   The last chunk is padded to chunk_size so one compiled shape serves every
-  chunk; rendering memory is set by chunk_size alone.
+  chunk; rendering memory is set by chunk_size alone. With a mesh, each
+  chunk is split over its devices (chunk_size is rounded up to a multiple
+  of the device count), so N devices render N times the rays per call.
 
   Args:
     render_fn: from create_render_fn.
-    params: model parameters.
+    params: model parameters (replicated over the mesh, if any).
     rays: a Rays with batch shape [...] (e.g. [H, W]).
     chunk_size: rays per call.
     progress: optional callback(done, total).
+    mesh: an optional parallel.make_mesh() mesh.
 
   Returns:
     'rgb' [..., 3], 'depth' [...] and 'acc' [...] as numpy arrays.
   """
+  if mesh is not None:
+    chunk_size = parallel.round_up_chunk(chunk_size, mesh)
   batch_shape = rays.origins.shape[:-1]
   flat = jax.tree.map(lambda x: np.asarray(x).reshape(-1, x.shape[-1]), rays)
   total = flat.origins.shape[0]
@@ -257,6 +264,8 @@ def render_image(
       functools.partial(_pad_slice, start=start, stop=stop, size=chunk_size),
       flat,
     )
+    if mesh is not None:
+      chunk = parallel.shard_batch(mesh, chunk)
     out = render_fn(params, chunk)
     chunks.append({k: np.asarray(v)[:n] for k, v in out.items()})
     if progress is not None:
