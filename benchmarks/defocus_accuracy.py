@@ -112,7 +112,7 @@ def score(rgb, target, ssim_fn):
   )
 
 
-def evaluate_run(name, config, ks, figure_frames):
+def evaluate_run(name, config, ks, figure_frames, frame_step=1):
   """All methods on every defocus frame for one trained run."""
   defocus = datasets.load_defocus(config)
   if defocus is None:
@@ -138,6 +138,8 @@ def evaluate_run(name, config, ks, figure_frames):
 
   rows, figures = [], []
   for i, fname in enumerate(defocus.names):
+    if i % frame_step:
+      continue
     rays = jax.tree.map(lambda x, i=i: x[i], defocus.rays)
     target = defocus.images[i]
     aperture = float(defocus.apertures[i])
@@ -262,6 +264,9 @@ def main():
   parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
   parser.add_argument('--ks', default='1,4,16,64')
   parser.add_argument('--figure_frames', default='0,1,2')
+  parser.add_argument(
+    '--frame_step', type=int, default=1, help='score every n-th frame'
+  )
   parser.add_argument('--out', default=common.RESULTS)
   args = parser.parse_args()
   ks = [int(k) for k in args.ks.split(',')]
@@ -272,7 +277,7 @@ def main():
     configs.parse_gin(args.gin_configs.split(','), [], args.data_dir, train_dir)
     config = configs.load_config()
     run_rows, run_figs, step, num_params = evaluate_run(
-      name, config, ks, frames
+      name, config, ks, frames, args.frame_step
     )
     rows += run_rows
     figures += run_figs if not figures else []

@@ -28,6 +28,9 @@ IMAGE_EXTENSIONS = ('.png', '.jpg', '.jpeg')
 # The metric near plane of mip-NeRF's NDC warp (LLFF scenes are rescaled so
 # that the nearest bound is at 1 / 0.75).
 NDC_NEAR = 1.0
+# LLFF: optional per-image lens settings of the photos (training from
+# defocused photos), {"image name": {"aperture": A, "focus_distance": l}}.
+LLFF_LENS_FILE = 'lens.json'
 # mip-NeRF's LLFF rescale: scale = 1 / (min bound * LLFF_BOUND_FACTOR).
 LLFF_BOUND_FACTOR = 0.75
 # A rotation whose |det| is below this is treated as singular.
@@ -299,6 +302,8 @@ class Dataset:
     self.use_ndc = False
     self.scene_scale = 1.0
     self.depths = None
+    self.lens_apertures = None
+    self.lens_focus_dists = None
     self._load(config)
     self.images = np.asarray(self.images, dtype=np.float32)
     self.camtoworlds = np.asarray(self.camtoworlds, dtype=np.float32)
@@ -308,7 +313,7 @@ class Dataset:
     self.pixtocams = camera_utils.get_pixtocam(
       self.focal, self.width, self.height
     ).astype(np.float32)
-    self.rays = self.make_rays(self.camtoworlds)
+    self.rays = self._image_rays()
     self.blur_kernel_sizes = tuple(int(s) for s in config.blur_kernel_sizes)
     self.blur_kernel_shape = config.blur_kernel_shape
     self.kernel_variances = blur.kernel_variances(
@@ -323,6 +328,22 @@ class Dataset:
   def _load(self, config: Any):
     """Sets names, images, camtoworlds, focal, near, far (subclasses)."""
     raise NotImplementedError
+
+  def _image_rays(self) -> utils.Rays:
+    """The images' rays, through each image's lens where it has one.
+
+    Images photographed with a known thin lens (lens_apertures > 0) get rays
+    that carry that lens, so training renders them defocused; the others are
+    pinholes (aperture 0).
+    """
+    if self.lens_apertures is None:
+      return self.make_rays(self.camtoworlds)
+    focus = np.where(
+      self.lens_apertures > 0, self.lens_focus_dists, self.far
+    ).astype(np.float32)
+    return self.make_rays(
+      self.camtoworlds, aperture=self.lens_apertures, focus_dist=focus
+    )
 
   @property
   def size(self) -> int:
@@ -450,6 +471,11 @@ class Blender(Dataset):
     )
     self.near, self.far = config.near, config.far
     self.depths = self._load_depths(meta, json_path, config)
+    lenses = [frame.get('lens') for frame in meta['frames']]
+    if any(lens is not None for lens in lenses):
+      self.lens_apertures, self.lens_focus_dists = _parse_lenses(
+        lenses, json_path, [f'frame {i}' for i in range(len(lenses))]
+      )
 
   def _load_depths(
     self, meta: dict[str, Any], json_path: str, config: Any
@@ -698,6 +724,39 @@ def _llff_focal(scene: _LLFFScene, row: int, width: int) -> float:
   return float(scene.hwf[row, 2] * width / scene.hwf[row, 1])
 
 
+def _parse_lenses(
+  lenses: list[Any], path: str, labels: list[str]
+) -> tuple[np.ndarray, np.ndarray]:
+  """Per-image lens settings; None entries are pinholes.
+
+  Args:
+    lenses: one {"aperture", "focus_distance"} dict or None per image.
+    path: the file they come from (for messages).
+    labels: one label per image (for messages).
+
+  Returns:
+    apertures [N] (0 for pinholes) and focus distances [N] (0 for pinholes),
+    float32, in the file's units.
+  """
+  apertures = np.zeros(len(lenses), np.float32)
+  focus = np.zeros(len(lenses), np.float32)
+  for i, (lens, label) in enumerate(zip(lenses, labels, strict=True)):
+    if lens is None:
+      continue
+    if not isinstance(lens, dict):
+      raise DataError(f'{path}: {label} "lens" must be an object')
+    for key in ('aperture', 'focus_distance'):
+      if key not in lens:
+        raise DataError(f'{path}: {label} "lens" is missing "{key}"')
+    apertures[i] = _positive_float(
+      lens['aperture'], path, f'{label} aperture', allow_zero=True
+    )
+    focus[i] = _positive_float(
+      lens['focus_distance'], path, f'{label} focus_distance'
+    )
+  return apertures, focus
+
+
 class LLFF(Dataset):
   """LLFF layout: poses_bounds.npy and images/ (mip-NeRF's processing).
 
@@ -740,6 +799,23 @@ class LLFF(Dataset):
     self.all_bounds = scene.bounds.astype(np.float32)
     self.focal = _llff_focal(scene, 0, images.shape[2])
     self.scene_scale = scene.scale
+    lens_path = os.path.join(self.data_dir, LLFF_LENS_FILE)
+    if os.path.isfile(lens_path):
+      mapping = _load_json(lens_path)
+      if not isinstance(mapping, dict):
+        raise DataError(
+          f'{lens_path}: expected an object mapping image names to '
+          '{"aperture", "focus_distance"}'
+        )
+      unknown = sorted(set(mapping) - set(names))
+      if unknown:
+        raise DataError(f'{lens_path}: no image named {unknown[0]!r}')
+      apertures, focus = _parse_lenses(
+        [mapping.get(n) for n in self.names], lens_path, list(self.names)
+      )
+      # Lens values are metric in the file; the loader rescaled the scene.
+      self.lens_apertures = apertures * np.float32(self.scene_scale)
+      self.lens_focus_dists = focus * np.float32(self.scene_scale)
     self.use_ndc = bool(config.use_ndc)
     if self.use_ndc:
       self.near, self.far = 0.0, 1.0

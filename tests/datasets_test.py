@@ -492,3 +492,26 @@ def test_make_rays_matches_dataset(tmp_path):
   np.testing.assert_allclose(rays.directions, again.directions)
   np.testing.assert_allclose(again.focus_dist[2], 5.0)
   np.testing.assert_allclose(again.aperture, 0.1, rtol=1e-6)
+
+
+def test_llff_lens_json_scaled_per_image(tmp_path):
+  _, bounds = _write_llff(tmp_path, full_hw=(H, W), defocus=False)
+  with open(os.path.join(tmp_path, 'lens.json'), 'w') as f:
+    json.dump({'img_001.png': {'aperture': 0.1, 'focus_distance': 4.0}}, f)
+  train = datasets.load_dataset(
+    'train', _config(tmp_path, dataset_loader='llff')
+  )
+  scale = 1 / (bounds.min() * 0.75)
+  row = train.names.index('img_001.png')
+  np.testing.assert_allclose(train.rays.aperture[row], 0.1 * scale, rtol=1e-6)
+  np.testing.assert_allclose(train.rays.focus_dist[row], 4 * scale, rtol=1e-6)
+  other = train.names.index('img_002.png')
+  np.testing.assert_allclose(train.rays.aperture[other], 0.0)
+
+
+def test_llff_lens_json_unknown_image(tmp_path):
+  _write_llff(tmp_path, full_hw=(H, W), defocus=False)
+  with open(os.path.join(tmp_path, 'lens.json'), 'w') as f:
+    json.dump({'nope.png': {'aperture': 0.1, 'focus_distance': 4.0}}, f)
+  with pytest.raises(datasets.DataError, match='lens.json: no image named'):
+    datasets.load_dataset('train', _config(tmp_path, dataset_loader='llff'))

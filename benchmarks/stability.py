@@ -1,0 +1,264 @@
+"""Stability where methods fail.
+
+  python benchmarks/stability.py [--train_dir=DIR] [--pe_dir=DIR --ipe_dir=DIR]
+
+1. Closed forms in float32: relative error of the frustum variances against
+   a float64 reference for mip-NeRF's naive formula, mip-NeRF's stable one
+   and ours, over distance and interval width (no training needed).
+2. Extreme lens values on a trained model (--train_dir): apertures from 0 to
+   100x the scene size and focus distances from the near bound to 1e6; counts
+   non-finite pixels, and the single cone's agreement (PSNR) with brute-force
+   aperture sampling (16 rays per pixel) on the same model, as the aperture
+   grows past the trained kernels.
+3. Aliasing (--pe_dir, --ipe_dir): test views rendered at 1/2 and 1/4 of the
+   training resolution (wider pixel cones) against box-downsampled ground
+   truth, for a plain-PE (NeRF) and an IPE model: PE cannot widen its
+   samples and aliases.
+Writes benchmarks/results/stability.json and stability_*.png.
+"""
+
+import argparse
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import common  # noqa: E402
+import defocus_accuracy  # noqa: E402
+
+from nerfocus_jax import cli  # noqa: E402
+from nerfocus_jax import configs  # noqa: E402
+from nerfocus_jax import datasets  # noqa: E402
+from nerfocus_jax import image  # noqa: E402
+from nerfocus_jax import render  # noqa: E402
+from nerfocus_jax import train_utils  # noqa: E402
+from nerfocus_jax import utils  # noqa: E402
+
+
+def _ref_t_var(t0, t1):
+  """Float64 variance of t for a cone (density t^2) on [t0, t1]."""
+  t0, t1 = np.float64(t0), np.float64(t1)
+  c, h = (t0 + t1) / 2, (t1 - t0) / 2
+  u = np.polynomial.legendre.leggauss(8)
+  t = c + h * u[0]
+  w = u[1] * t**2
+  mean = np.sum(w * (t - c)) / np.sum(w)
+  return np.sum(w * (t - c) ** 2) / np.sum(w) - mean**2
+
+
+def closed_form_errors():
+  """Relative error of t_var in float32 for the three closed forms."""
+  rows = []
+  d = jnp.array([0.0, 0.0, -1.0])
+  radius = jnp.array([1e-3])
+  for t in [1.0, 10.0, 100.0, 1e3, 1e4]:
+    for rel_width in [1e-1, 1e-2, 1e-3, 1e-4]:
+      t0 = np.float32(t)
+      t1 = np.float32(t * (1 + rel_width))
+      ref = _ref_t_var(t0, t1)
+      a0, a1 = jnp.array([t0]), jnp.array([t1])
+      row = {'t': t, 'rel_width': rel_width}
+      for name, stable in (('mipnerf_naive', False), ('mipnerf_stable', True)):
+        _, cov = render.conical_frustum_to_gaussian(
+          d, a0, a1, radius, True, stable
+        )
+        row[name] = float(abs(cov[0, 2] - ref) / ref)
+      _, t_var, _ = render.composite_frustum_moments(
+        a0, a1, jnp.zeros(1), radius, jnp.zeros(1), jnp.ones(1)
+      )
+      row['ours'] = float(abs(t_var[0] - ref) / ref)
+      rows.append(row)
+  return rows
+
+
+def extreme_lens(config, apertures, focus_dists, k=16):
+  """Non-finite counts and single cone vs aperture sampling."""
+  test = datasets.load_dataset('test', config)
+  model, params, _ = cli.load_trained_model(config, test)
+  render_fn = train_utils.create_render_fn(model, config)
+  c2w = test.camtoworlds[0]
+  chunk = config.render_chunk_size
+  rows = []
+  for focus in focus_dists:
+    for aperture in apertures:
+      rays = test.pose_rays(c2w, aperture=aperture, focus_dist=focus)
+      out = train_utils.render_image(render_fn, params, rays, chunk)
+      bad = sum(int(np.sum(~np.isfinite(out[key]))) for key in out)
+      row = {
+        'aperture': aperture,
+        'focus_distance': focus,
+        'nonfinite_values': bad,
+      }
+      if focus < 1e3 and aperture > 0:
+        acc = 0.0
+        for bundle in defocus_accuracy.aperture_sample_rays(
+          rays, c2w, aperture, focus, k
+        ):
+          acc = (
+            acc
+            + train_utils.render_image(render_fn, params, bundle, chunk)['rgb']
+          )
+        row[f'psnr_vs_aperture_{k}'] = float(
+          image.compute_psnr(np.clip(out['rgb'], 0, 1), np.clip(acc / k, 0, 1))
+        )
+      rows.append(row)
+      print(row, flush=True)
+  return rows
+
+
+def box_downsample(img, factor):
+  h, w = img.shape[0] // factor, img.shape[1] // factor
+  return (
+    img[: h * factor, : w * factor]
+    .reshape(h, factor, w, factor, -1)
+    .mean((1, 3))
+  )
+
+
+def aliasing(config, train_dir, factors=(1, 2, 4)):
+  """PSNR of renders at lower resolutions against downsampled GT."""
+  config = configs.Config(**{**config.__dict__, 'train_dir': train_dir})
+  test = datasets.load_dataset('test', config)
+  model, params, _ = cli.load_trained_model(config, test)
+  render_fn = train_utils.create_render_fn(model, config)
+  out = {}
+  for factor in factors:
+    psnrs = []
+    for i in range(min(4, test.size)):
+      if factor == 1:
+        sub = jax.tree.map(lambda x, i=i: x[i], test.rays)
+      else:
+        sub = _block_rays(test, i, factor)
+      rendered = train_utils.render_image(
+        render_fn, params, sub, config.render_chunk_size
+      )['rgb']
+      gt = box_downsample(test.images[i], factor)
+      psnrs.append(float(image.compute_psnr(np.clip(rendered, 0, 1), gt)))
+    out[str(factor)] = float(np.mean(psnrs))
+  return out
+
+
+def _block_rays(test, index, factor):
+  """Rays through the centres of factor x factor pixel blocks, cones x f."""
+  offset = (factor - 1) / 2
+  h, w = test.height // factor, test.width // factor
+  x, y = np.meshgrid(np.arange(w), np.arange(h), indexing='xy')
+  # Pixel coordinates of block centres (pixel-centre convention + 0.5).
+  px = x * factor + offset
+  py = y * factor + offset
+  c2w = test.camtoworlds[index]
+  dirs = (
+    np.stack(
+      [
+        (px + 0.5 - test.width / 2) / test.focal,
+        -(py + 0.5 - test.height / 2) / test.focal,
+        -np.ones_like(px, dtype=np.float64),
+      ],
+      -1,
+    )
+    @ c2w[:3, :3].T
+  )
+  base = jax.tree.map(lambda v: v[index, :h, :w], test.rays)
+  return base.replace(
+    origins=np.broadcast_to(c2w[:3, 3], dirs.shape).astype(np.float32),
+    directions=dirs.astype(np.float32),
+    viewdirs=(dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)).astype(
+      np.float32
+    ),
+    radii=(base.radii * factor).astype(np.float32),
+  )
+
+
+def plot(report, out_dir):
+  import matplotlib  # noqa: PLC0415
+
+  matplotlib.use('Agg')
+  import matplotlib.pyplot as plt  # noqa: PLC0415
+
+  rows = report['closed_form']
+  fig, ax = plt.subplots(figsize=(6, 4))
+  for rel in sorted({r['rel_width'] for r in rows}):
+    sel = [r for r in rows if r['rel_width'] == rel]
+    ts = [r['t'] for r in sel]
+    for name, style in (('mipnerf_naive', 'o--'), ('ours', 's-')):
+      ax.plot(
+        ts,
+        [max(r[name], 1e-9) for r in sel],
+        style,
+        label=f'{name}, width {rel:g} t',
+      )
+  ax.set_xscale('log')
+  ax.set_yscale('log')
+  ax.set_xlabel('distance t')
+  ax.set_ylabel('relative error of Var[t] (float32)')
+  ax.legend(fontsize=6)
+  ax.grid(alpha=0.3)
+  fig.tight_layout()
+  fig.savefig(os.path.join(out_dir, 'stability_closed_form.png'), dpi=120)
+  if report.get('extreme_lens'):
+    fig, ax = plt.subplots(figsize=(6, 4))
+    rows = [r for r in report['extreme_lens'] if 'psnr_vs_aperture_16' in r]
+    for focus in sorted({r['focus_distance'] for r in rows}):
+      sel = [r for r in rows if r['focus_distance'] == focus]
+      ax.plot(
+        [r['aperture'] for r in sel],
+        [r['psnr_vs_aperture_16'] for r in sel],
+        'o-',
+        label=f'focus {focus:g}',
+      )
+    ax.set_xscale('log')
+    ax.set_xlabel('aperture diameter (scene units)')
+    ax.set_ylabel('single cone vs 16-ray aperture sampling (dB)')
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, 'stability_aperture.png'), dpi=120)
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument('--gin_configs', default='gin_configs/demo.gin')
+  parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
+  parser.add_argument('--train_dir', default=None)
+  parser.add_argument('--pe_dir', default=None)
+  parser.add_argument('--ipe_dir', default=None)
+  parser.add_argument('--out', default=common.RESULTS)
+  args = parser.parse_args()
+  report = {
+    'command': ' '.join(['python'] + sys.argv),
+    'machine': common.machine(),
+    'closed_form': closed_form_errors(),
+  }
+  if args.train_dir:
+    configs.parse_gin([args.gin_configs], [], args.data_dir, args.train_dir)
+    config = configs.load_config()
+    report['extreme_lens'] = extreme_lens(
+      config,
+      apertures=[0.0, 0.01, 0.1, 0.3, 1.0, 4.0, 40.0, 400.0],
+      focus_dists=[config.near, 4.0, config.far, 1e6],
+    )
+  if args.pe_dir and args.ipe_dir:
+    configs.parse_gin([args.gin_configs], [], args.data_dir, args.ipe_dir)
+    config = configs.load_config()
+    report['aliasing'] = {'ipe': aliasing(config, args.ipe_dir)}
+    configs.parse_gin(
+      [args.gin_configs, 'gin_configs/baselines/nerf.gin'],
+      [],
+      args.data_dir,
+      args.pe_dir,
+    )
+    config = configs.load_config()
+    report['aliasing']['pe'] = aliasing(config, args.pe_dir)
+  os.makedirs(args.out, exist_ok=True)
+  utils.save_json(os.path.join(args.out, 'stability.json'), report)
+  plot(report, args.out)
+  for row in report['closed_form']:
+    print(row)
+
+
+if __name__ == '__main__':
+  main()
