@@ -95,6 +95,78 @@ def defocus_section(report):
   return lines + ['']
 
 
+def multidevice_section(report):
+  lines = ['## Data parallelism: train rays/s against device count', '']
+  lines += _header(report)
+  lines += [
+    f'Batch {report["batch_size"]}. On a CPU-only machine the devices are '
+    'forced host devices sharing the same cores, so this shows the '
+    'partitioning overhead, not a speed-up.',
+    '',
+    '| devices | platform | step (s) | train rays/s |',
+    '|---|---|---|---|',
+  ]
+  for r in report['results']:
+    lines.append(
+      f'| {r["devices"]} | {r["platform"]} | {r["step_s"]:.4f} | '
+      f'{r["rays_per_s"]:,.0f} |'
+    )
+  return lines + ['']
+
+
+def stability_section(report):
+  lines = ['## Stability where methods fail', ''] + _header(report)
+  lines += [
+    '![closed forms](benchmarks/results/stability_closed_form.png)',
+    '',
+    'Relative error of Var[t] in float32 against float64:',
+    '',
+    '| t | width / t | mip-NeRF naive | mip-NeRF stable | ours |',
+    '|---|---|---|---|---|',
+  ]
+  for r in report['closed_form']:
+    lines.append(
+      f'| {r["t"]:g} | {r["rel_width"]:g} | {r["mipnerf_naive"]:.2e} | '
+      f'{r["mipnerf_stable"]:.2e} | {r["ours"]:.2e} |'
+    )
+  if report.get('extreme_lens'):
+    bad = sum(r['nonfinite_values'] for r in report['extreme_lens'])
+    lines += [
+      '',
+      f'Extreme lens values: {len(report["extreme_lens"])} '
+      f'renders, {bad} non-finite values in total.',
+      '',
+      '![aperture](benchmarks/results/stability_aperture.png)',
+      '',
+      '| aperture | focus | non-finite | single cone vs 16-ray '
+      'aperture sampling (dB) |',
+      '|---|---|---|---|',
+    ]
+    for r in report['extreme_lens']:
+      psnr = r.get('psnr_vs_aperture_16')
+      psnr = f'{psnr:.2f}' if psnr is not None else '-'
+      lines.append(
+        f'| {r["aperture"]:g} | {r["focus_distance"]:g} | '
+        f'{r["nonfinite_values"]} | {psnr} |'
+      )
+  if report.get('aliasing'):
+    lines += [
+      '',
+      'Aliasing: test PSNR at 1/f resolution against '
+      'box-downsampled ground truth.',
+      '',
+      '| encoding | '
+      + ' | '.join(f'1/{f}' for f in report['aliasing']['ipe'])
+      + ' |',
+      '|---|' + '---|' * len(report['aliasing']['ipe']),
+    ]
+    for name, values in report['aliasing'].items():
+      lines.append(
+        f'| {name} | ' + ' | '.join(f'{v:.2f}' for v in values.values()) + ' |'
+      )
+  return lines + ['']
+
+
 def main():
   lines = [
     '# Benchmarks',
@@ -114,6 +186,12 @@ def main():
   report = _load('defocus_accuracy')
   if report:
     lines += defocus_section(report)
+  report = _load('stability')
+  if report:
+    lines += stability_section(report)
+  report = _load('multidevice')
+  if report:
+    lines += multidevice_section(report)
   path = os.path.join(common.REPO, 'BENCHMARKS.md')
   with open(path, 'w') as f:
     f.write('\n'.join(lines))

@@ -177,6 +177,11 @@ def test_render_keyframes(trained, tmp_path):
     ('render.py', ['--focus_pixel=99,3'], 'outside'),
     ('render.py', ['--aperture=-1'], '--aperture'),
     ('eval.py', ['--train_dir=/tmp/nerfocus_no_such_run'], 'no checkpoint'),
+    (
+      'train.py',
+      ['--gin_bindings=MLP.net_width = 24'],
+      'incompatible config: MLP.net_width is 16 there but 24 now',
+    ),
   ],
 )
 def test_user_errors_are_one_line(trained, tool, extra, message):
