@@ -28,16 +28,22 @@ def has_checkpoint(train_dir: str) -> bool:
   return os.path.isdir(ckpt) and any(s.isdigit() for s in os.listdir(ckpt))
 
 
-def train(gin_files, bindings, data_dir, train_dir, log=None) -> float:
-  """Runs train.py unless train_dir is already trained; returns seconds."""
-  if has_checkpoint(train_dir):
+def train(
+  gin_files, bindings, data_dir, train_dir, log=None, resume=False
+) -> float:
+  """Runs train.py; returns seconds.
+
+  Unless resume, a train_dir that already holds a checkpoint is left alone
+  (returns NaN); with resume, train.py continues from it.
+  """
+  if has_checkpoint(train_dir) and not resume:
     return float('nan')
   cmd = [sys.executable, os.path.join(REPO, 'train.py')]
   cmd += [f'--gin_configs={g}' for g in gin_files]
   cmd += [f'--gin_bindings={b}' for b in bindings]
   cmd += [f'--data_dir={data_dir}', f'--train_dir={train_dir}']
   start = time.time()
-  with open(log or os.devnull, 'w') as f:
+  with open(log or os.devnull, 'a') as f:
     subprocess.run(cmd, check=True, stdout=f, stderr=subprocess.STDOUT)
   return time.time() - start
 

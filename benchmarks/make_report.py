@@ -138,12 +138,12 @@ def stability_section(report):
       '',
       '![aperture](benchmarks/results/stability_aperture.png)',
       '',
-      '| aperture | focus | non-finite | single cone vs 16-ray '
+      '| aperture | focus | non-finite | single cone vs 8-ray '
       'aperture sampling (dB) |',
       '|---|---|---|---|',
     ]
     for r in report['extreme_lens']:
-      psnr = r.get('psnr_vs_aperture_16')
+      psnr = r.get('psnr_vs_aperture_sampling')
       psnr = f'{psnr:.2f}' if psnr is not None else '-'
       lines.append(
         f'| {r["aperture"]:g} | {r["focus_distance"]:g} | '

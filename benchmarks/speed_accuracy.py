@@ -65,6 +65,7 @@ def run_one(method, size, seed, stages, args):
         args.data_dir,
         train_dir,
         log=os.path.join(args.work_dir, name + '.log'),
+        resume=True,
       )
     metrics = common.run_eval(gin_files, bindings, args.data_dir, train_dir)
     timing = utils.load_json(os.path.join(train_dir, 'timing.json'))

@@ -8,7 +8,7 @@
 2. Extreme lens values on a trained model (--train_dir): apertures from 0 to
    100x the scene size and focus distances from the near bound to 1e6; counts
    non-finite pixels, and the single cone's agreement (PSNR) with brute-force
-   aperture sampling (16 rays per pixel) on the same model, as the aperture
+   aperture sampling (8 rays per pixel) on the same model, as the aperture
    grows past the trained kernels.
 3. Aliasing (--pe_dir, --ipe_dir): test views rendered at 1/2 and 1/4 of the
    training resolution (wider pixel cones) against box-downsampled ground
@@ -75,7 +75,7 @@ def closed_form_errors():
   return rows
 
 
-def extreme_lens(config, apertures, focus_dists, k=16):
+def extreme_lens(config, apertures, focus_dists, k=8):
   """Non-finite counts and single cone vs aperture sampling."""
   test = datasets.load_dataset('test', config)
   model, params, _ = cli.load_trained_model(config, test)
@@ -102,7 +102,7 @@ def extreme_lens(config, apertures, focus_dists, k=16):
             acc
             + train_utils.render_image(render_fn, params, bundle, chunk)['rgb']
           )
-        row[f'psnr_vs_aperture_{k}'] = float(
+        row['psnr_vs_aperture_sampling'] = float(
           image.compute_psnr(np.clip(out['rgb'], 0, 1), np.clip(acc / k, 0, 1))
         )
       rows.append(row)
@@ -201,18 +201,20 @@ def plot(report, out_dir):
   fig.savefig(os.path.join(out_dir, 'stability_closed_form.png'), dpi=120)
   if report.get('extreme_lens'):
     fig, ax = plt.subplots(figsize=(6, 4))
-    rows = [r for r in report['extreme_lens'] if 'psnr_vs_aperture_16' in r]
+    rows = [
+      r for r in report['extreme_lens'] if 'psnr_vs_aperture_sampling' in r
+    ]
     for focus in sorted({r['focus_distance'] for r in rows}):
       sel = [r for r in rows if r['focus_distance'] == focus]
       ax.plot(
         [r['aperture'] for r in sel],
-        [r['psnr_vs_aperture_16'] for r in sel],
+        [r['psnr_vs_aperture_sampling'] for r in sel],
         'o-',
         label=f'focus {focus:g}',
       )
     ax.set_xscale('log')
     ax.set_xlabel('aperture diameter (scene units)')
-    ax.set_ylabel('single cone vs 16-ray aperture sampling (dB)')
+    ax.set_ylabel('single cone vs 8-ray aperture sampling (dB)')
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -238,7 +240,7 @@ def main():
     config = configs.load_config()
     report['extreme_lens'] = extreme_lens(
       config,
-      apertures=[0.0, 0.01, 0.1, 0.3, 1.0, 4.0, 40.0, 400.0],
+      apertures=[0.0, 0.1, 0.3, 1.0, 4.0, 40.0, 400.0],
       focus_dists=[config.near, 4.0, config.far, 1e6],
     )
   if args.pe_dir and args.ipe_dir:

@@ -15,7 +15,6 @@ import platform
 import sys
 import time
 
-import gin
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -73,11 +72,9 @@ class _Dataset:
 
 def measure(name, gin_files, repeats, batch_size=None):
   """Times the train step, the bare MLPs and rendering for one config."""
-  configs.parse_gin(gin_files, [])
+  bindings = [] if batch_size is None else [f'Config.batch_size = {batch_size}']
+  configs.parse_gin(gin_files, bindings)
   config = configs.load_config()
-  if batch_size is not None:
-    gin.bind_parameter('Config.batch_size', batch_size)
-    config = configs.load_config()
   batch = config.batch_size
   rng = np.random.default_rng(0)
   pool = 65536
@@ -187,6 +184,13 @@ def main():
     results.append(result)
     print(json.dumps(result), flush=True)
   os.makedirs(args.out, exist_ok=True)
+  # Keep the other configs' rows from earlier runs (each row is one run).
+  path = os.path.join(args.out, 'step_speed.json')
+  if os.path.isfile(path):
+    with open(path) as f:
+      old = json.load(f)['results']
+    names = {r['config'] for r in results}
+    results = [r for r in old if r['config'] not in names] + results
   report = {
     'command': ' '.join(['python'] + sys.argv),
     'machine': f'{platform.machine()}, {os.cpu_count()} cores, '
@@ -194,7 +198,7 @@ def main():
     'jax': jax.__version__,
     'results': results,
   }
-  with open(os.path.join(args.out, 'step_speed.json'), 'w') as f:
+  with open(path, 'w') as f:
     json.dump(report, f, indent=2)
 
 

@@ -191,3 +191,21 @@ def test_user_errors_are_one_line(trained, tool, extra, message):
   lines = [line for line in proc.stderr.strip().splitlines() if line.strip()]
   assert 'Traceback' not in proc.stderr
   assert message in lines[-1], proc.stderr
+
+
+def test_nonfinite_steps_stop_training(tiny_scene, tmp_path):
+  """A divergent run (lr 1e30) stops after N bad steps, naming the step."""
+  proc = run_tool(
+    'train.py',
+    *common(
+      tiny_scene,
+      str(tmp_path / 'nan'),
+      'Config.lr_init = 1e30',
+      'Config.lr_final = 1e30',
+      'Config.max_nonfinite_steps = 3',
+    ),
+    check=False,
+  )
+  assert proc.returncode != 0
+  last = proc.stderr.strip().splitlines()[-1]
+  assert '3 consecutive non-finite steps, the last at step' in last
