@@ -181,6 +181,7 @@ def main():
     batch = args.paper_batch if name == 'paper' else None
     repeats = args.repeats if name != 'paper' else max(3, args.repeats // 4)
     result = measure(name, CONFIGS[name], repeats, batch)
+    result['command'] = ' '.join(['python'] + sys.argv)
     results.append(result)
     print(json.dumps(result), flush=True)
   os.makedirs(args.out, exist_ok=True)
@@ -192,7 +193,7 @@ def main():
     names = {r['config'] for r in results}
     results = [r for r in old if r['config'] not in names] + results
   report = {
-    'command': ' '.join(['python'] + sys.argv),
+    'command': '; '.join(dict.fromkeys(r['command'] for r in results)),
     'machine': f'{platform.machine()}, {os.cpu_count()} cores, '
     f'{jax.devices()[0].platform}',
     'jax': jax.__version__,
