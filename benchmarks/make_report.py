@@ -100,8 +100,9 @@ def multidevice_section(report):
   lines += _header(report)
   lines += [
     f'Batch {report["batch_size"]}. On a CPU-only machine the devices are '
-    'forced host devices sharing the same cores, so this shows the '
-    'partitioning overhead, not a speed-up.',
+    'forced host devices sharing the same cores: a change here is the '
+    'partitioning overhead, or (if faster) parallelism that one XLA CPU '
+    'device leaves unused, not more hardware.',
     '',
     '| devices | platform | step (s) | train rays/s |',
     '|---|---|---|---|',

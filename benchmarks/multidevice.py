@@ -4,8 +4,9 @@
 
 Each device count runs in its own process (on a CPU-only machine the
 devices are forced host devices, XLA_FLAGS=--xla_force_host_platform_
-device_count=N, which share the same cores: this shows the partitioning
-overhead, not a speed-up). Writes benchmarks/results/multidevice.json.
+device_count=N, which share the same cores: any change is partitioning
+overhead or parallelism one CPU device leaves unused, not more hardware).
+Writes benchmarks/results/multidevice.json.
 """
 
 import argparse
