@@ -12,7 +12,6 @@ import time
 
 from absl import app
 from absl import flags
-from absl import logging
 import imageio.v3 as iio
 import jax
 import numpy as np
@@ -35,6 +34,9 @@ flags.DEFINE_bool(
 )
 FLAGS = flags.FLAGS
 
+# Compiled once for the test split and the defocus frames alike.
+_SSIM_FN = jax.jit(image.compute_ssim)
+
 
 def score_images(
   render_fn, params, rays, targets, names, config, out_dir, desc, mesh
@@ -44,7 +46,6 @@ def score_images(
   Returns:
     A list of per-image dicts (name, psnr, ssim, seconds).
   """
-  ssim_fn = jax.jit(image.compute_ssim)
   os.makedirs(out_dir, exist_ok=True)
   results = []
   for i in tqdm.trange(len(names), desc=desc, file=sys.stderr):
@@ -59,7 +60,7 @@ def score_images(
     seconds = time.time() - start
     rgb = np.clip(out['rgb'], 0, 1)
     psnr = float(image.compute_psnr(rgb, targets[i]))
-    ssim = float(ssim_fn(rgb, targets[i]))
+    ssim = float(_SSIM_FN(rgb, targets[i]))
     results.append(
       {'name': names[i], 'psnr': psnr, 'ssim': ssim, 'seconds': seconds}
     )
@@ -100,8 +101,6 @@ def print_table(title, per_image, extra_keys=()):
 def main(argv):
   """Renders the test split (and the defocus GT) and writes metrics.json."""
   del argv
-  logging.set_verbosity(logging.WARNING)
-  cli.maybe_initialize_distributed(FLAGS)
   config = cli.setup_config(FLAGS)
   test = datasets.load_dataset('test', config)
   defocus = datasets.load_defocus(config) if FLAGS.defocus else None

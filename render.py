@@ -16,7 +16,6 @@ import warnings
 
 from absl import app
 from absl import flags
-from absl import logging
 import imageio.v2 as imageio_v2
 import imageio.v3 as iio
 import numpy as np
@@ -73,6 +72,7 @@ class Renderer:
     self.test = test
     self.params = params
     self.render_fn = train_utils.create_render_fn(model, config)
+    self._pinhole_depths = {}
 
   def to_scene(self, value):
     """File (metric) units to the loader's scaled scene units."""
@@ -102,9 +102,16 @@ class Renderer:
     depth = depth / self.test.scene_scale
     return np.where(out['acc'] > 0.5, depth, np.nan)
 
+  def pinhole_depth(self, c2w):
+    """The A = 0 render's metric depth at a pose (rendered once per pose)."""
+    key = np.asarray(c2w, np.float32).tobytes()
+    if key not in self._pinhole_depths:
+      self._pinhole_depths[key] = self.metric_depth(self.render(c2w, 0.0, 1.0))
+    return self._pinhole_depths[key]
+
   def depth_range(self, c2w):
     """2nd and 98th percentiles of the A = 0 depth at a pose, file units."""
-    depth = self.metric_depth(self.render(c2w, 0.0, 1.0))
+    depth = self.pinhole_depth(c2w)
     values = depth[np.isfinite(depth)]
     if values.size == 0:
       near, far = self.test.near, self.test.far
@@ -134,8 +141,6 @@ def choose_aperture(depth_lo, depth_hi, focal_px):
   depth_lo, DEFAULT_MAX_COC_PX pixels wide.
   """
   if FLAGS.aperture is not None:
-    if FLAGS.aperture < 0:
-      raise ValueError(f'--aperture must be >= 0, got {FLAGS.aperture}')
     return FLAGS.aperture
   if FLAGS.fstop is not None:
     if FLAGS.focal_length is None:
@@ -157,7 +162,7 @@ def choose_focus(renderer, c2w, depth_range):
     x, y = parse_focus_pixel(
       FLAGS.focus_pixel, renderer.test.width, renderer.test.height
     )
-    depth = renderer.metric_depth(renderer.render(c2w, 0.0, 1.0))[y, x]
+    depth = renderer.pinhole_depth(c2w)[y, x]
     if not np.isfinite(depth):
       raise ValueError(
         f'--focus_pixel={FLAGS.focus_pixel} sees no surface (empty pixel)'
@@ -254,8 +259,6 @@ def render_sequence(renderer, name, poses, apertures, focus_dists):
 def main(argv):
   """Renders the requested videos."""
   del argv
-  logging.set_verbosity(logging.WARNING)
-  cli.maybe_initialize_distributed(FLAGS)
   if FLAGS.num_frames < 1:
     raise ValueError(f'--num_frames must be >= 1, got {FLAGS.num_frames}')
   if not 0 <= FLAGS.quality <= 10:

@@ -13,7 +13,6 @@ import time
 
 from absl import app
 from absl import flags
-from absl import logging
 import gin
 import jax
 import numpy as np
@@ -83,8 +82,6 @@ def _record_timing(train_dir, from_step, to_step, seconds):
 def main(argv):
   """Loads the scene, builds the model and trains it, resuming if possible."""
   del argv
-  logging.set_verbosity(logging.WARNING)
-  cli.maybe_initialize_distributed(FLAGS)
   config = cli.setup_config(FLAGS)
   mesh = parallel.make_mesh()
   parallel.check_batch_size(config.batch_size, mesh, 'Config.batch_size')

@@ -5,6 +5,7 @@ import functools
 import sys
 
 from absl import flags
+from absl import logging
 import jax
 
 from nerfocus_jax import checkpoints
@@ -66,14 +67,19 @@ def maybe_initialize_distributed(flag_values):
 
 
 def setup_config(flag_values) -> configs.Config:
-  """Parses --gin_configs/--gin_bindings/--data_dir/--train_dir.
+  """Common start of the drivers: quiet logs, multi-host init, the Config.
+
+  Parses --gin_configs/--gin_bindings/--data_dir/--train_dir after
+  initialising jax.distributed when --coordinator_address is given.
 
   Args:
-    flag_values: absl FLAGS.
+    flag_values: absl FLAGS (with the distributed flags defined).
 
   Returns:
     The Config.
   """
+  logging.set_verbosity(logging.WARNING)
+  maybe_initialize_distributed(flag_values)
   configs.parse_gin(
     flag_values.gin_configs,
     flag_values.gin_bindings,

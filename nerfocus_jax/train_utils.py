@@ -175,8 +175,8 @@ def create_train_step(
       state.params
     )
     finite = jnp.isfinite(loss) & _tree_all_finite(grads)
-    # Zero the gradients of a bad step so the update itself stays finite.
-    grads = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grads)
+    # A bad step's update is computed but discarded below, so parameters and
+    # optimiser moments never see its values.
     new_state = state.apply_gradients(grads=grads)
     new_state = jax.tree.map(
       lambda new, old: jnp.where(finite, new, old), new_state, state
