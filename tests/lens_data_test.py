@@ -50,6 +50,19 @@ def test_blender_frames_carry_their_lens(tiny_scene, tmp_path):
   assert np.isfinite(float(stats['loss']))
 
 
+def test_use_image_lens_false_trains_them_as_pinholes(tiny_scene, tmp_path):
+  scene = _with_train_lenses(
+    tiny_scene, tmp_path, {1: {'aperture': 0.2, 'focus_distance': 3.5}}
+  )
+  debug = os.path.join(configs.REPO_DIR, 'gin_configs', 'debug.gin')
+  configs.parse_gin(
+    [debug], ['Config.use_image_lens = False'], scene, str(tmp_path / 'run')
+  )
+  train = datasets.load_dataset('train', configs.load_config())
+  assert train.lens_apertures is None
+  np.testing.assert_array_equal(train.rays.aperture, 0.0)
+
+
 @pytest.mark.parametrize(
   'lens, message',
   [

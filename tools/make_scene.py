@@ -8,6 +8,13 @@ writes it in the layouts of shared/LENS_AND_DATA.md:
   focus) with ``transforms_{train,val,test}.json``, the z-depth of the test
   poses (``depth_test/*.npy``) and thin-lens renders of the test poses
   (``transforms_test_defocus.json`` + ``test_defocus/``).
+* ``--layout blender --train_lens random``: the same, but every training
+  view is photographed through its own random thin lens (focus inside the
+  visible depth range, largest circle of confusion up to
+  ``--max_train_coc_px``), recorded as the frame's ``"lens"`` in
+  ``transforms_train.json``; ``--eval_from`` copies the val/test splits and the
+  defocus ground truth from an all-in-focus render of the same seed instead of
+  rendering them again.
 * ``--layout llff``: a forward-facing scene with ``images/``,
   ``poses_bounds.npy``, ``cameras_c2w.npy`` and thin-lens renders of every 8th
   pose (``defocus.json`` + ``images_defocus/``).
@@ -25,6 +32,8 @@ confusion of ``A * |l - z| / l * fx / z`` pixels in diameter.
 Example:
   python tools/make_scene.py --layout blender --out_dir data/demo_blender
   python tools/make_scene.py --layout llff --out_dir data/demo_llff
+  python tools/make_scene.py --layout blender --train_lens random \
+    --out_dir data/demo_blender_defocused --eval_from data/demo_blender
   python tools/make_scene.py --layout blender --out_dir data/demo_blender \
     --check
 """
@@ -596,6 +605,95 @@ def choose_lenses(depth: np.ndarray, fx: float) -> dict[str, dict]:
   return lenses
 
 
+def random_train_lens(
+  depth: np.ndarray, fx: float, rng: np.random.Generator, max_coc_px: float
+) -> dict:
+  """Draws the thin lens a training view is photographed with.
+
+  The focal plane is uniform between the 10th and 90th percentile depth of the
+  visible surfaces; the aperture makes the largest circle of confusion over
+  the visible depth range uniform in [max_coc_px / 3, max_coc_px].
+
+  Args:
+    depth: [H, W] z-depth, 0 where no surface.
+    fx: focal length in pixels.
+    rng: the lens draws' generator.
+    max_coc_px: the largest circle of confusion (pixels) any view gets.
+
+  Returns:
+    {'aperture': A, 'focus_distance': l}, metric.
+  """
+  valid = depth[depth > 0]
+  z_min, z_max = float(valid.min()), float(valid.max())
+  lo, hi = np.percentile(valid, [10, 90])
+  focus_dist = round(float(rng.uniform(lo, hi)), 4)
+  worst = max(1.0 / z_min - 1.0 / focus_dist, 1.0 / focus_dist - 1.0 / z_max)
+  coc = float(rng.uniform(max_coc_px / 3.0, max_coc_px))
+  return {
+    'aperture': round(coc / (fx * worst), 5),
+    'focus_distance': focus_dist,
+  }
+
+
+def _render_train_view(scene, cam, args, png_path, fx, rng) -> dict | None:
+  """Renders one training view; returns its lens (None: a pinhole)."""
+  if args.train_lens == 'none':
+    set_lens(cam, 0.0, 1.0)
+    render(scene, png_path, True)
+    return None
+  # A cheap pinhole pass finds the view's depth range for the lens draw.
+  set_lens(cam, 0.0, 1.0)
+  scene.cycles.samples = 4
+  _, depth = render(scene, None, True)
+  lens = random_train_lens(depth, fx, rng, args.max_train_coc_px)
+  scene.cycles.samples = args.samples
+  set_lens(cam, lens['aperture'], lens['focus_distance'])
+  render(scene, png_path, True)
+  return lens
+
+
+_EVAL_FILES = (
+  'val',
+  'test',
+  'depth_test',
+  'test_defocus',
+  'transforms_val.json',
+  'transforms_test.json',
+  'transforms_test_defocus.json',
+)
+
+
+def copy_eval_splits(src: str, out: str, args: argparse.Namespace) -> None:
+  """Copies val/test and the defocus ground truth from a render of the scene.
+
+  The source must have been made with the same seed, width and split counts.
+  """
+  info_path = os.path.join(src, 'scene_info.json')
+  if not os.path.isfile(info_path):
+    raise SystemExit(f'--eval_from {src}: no scene_info.json there')
+  with open(info_path) as f:
+    info = json.load(f)
+  for key in ('layout', 'seed', 'width'):
+    want = 'blender' if key == 'layout' else getattr(args, key)
+    if info.get(key) != want:
+      raise SystemExit(
+        f'--eval_from {src}: its {key} is {info.get(key)!r}, not {want!r}'
+      )
+  for split, count in (('val', args.num_val), ('test', args.num_test)):
+    with open(os.path.join(src, f'transforms_{split}.json')) as f:
+      found = len(json.load(f)['frames'])
+    if found != count:
+      raise SystemExit(
+        f'--eval_from {src}: {found} {split} frames, --num_{split} is {count}'
+      )
+  for name in _EVAL_FILES:
+    path = os.path.join(src, name)
+    if os.path.isdir(path):
+      shutil.copytree(path, os.path.join(out, name), dirs_exist_ok=True)
+    else:
+      shutil.copy2(path, os.path.join(out, name))
+
+
 def _write_json(path: str, data) -> None:
   with open(path, 'w') as f:
     json.dump(data, f, indent=2)
@@ -635,6 +733,9 @@ def make_blender(args: argparse.Namespace) -> None:
   fx = focal_px(args.width)
   angle_x = cam.data.angle_x
   poses = blender_poses(args)
+  if args.eval_from:
+    poses = {'train': poses['train']}
+  lens_rng = np.random.default_rng([args.seed, 1])
   test_lenses = []
   for split, split_poses in poses.items():
     os.makedirs(os.path.join(out, split), exist_ok=True)
@@ -643,13 +744,19 @@ def make_blender(args: argparse.Namespace) -> None:
     frames = []
     for i, c2w in enumerate(split_poses):
       name = f'r_{i}'
+      png_path = os.path.join(out, split, name + '.png')
       used = set_pose(cam, c2w)
-      set_lens(cam, 0.0, 1.0)
-      _, depth = render(scene, os.path.join(out, split, name + '.png'), True)
       frame = {
         'file_path': f'./{split}/{name}',
         'transform_matrix': used.tolist(),
       }
+      if split == 'train':
+        lens = _render_train_view(scene, cam, args, png_path, fx, lens_rng)
+        if lens is not None:
+          frame['lens'] = lens
+      else:
+        set_lens(cam, 0.0, 1.0)
+        _, depth = render(scene, png_path, True)
       if split == 'test':
         np.save(os.path.join(out, 'depth_test', name + '.npy'), depth)
         frame['depth_path'] = f'./depth_test/{name}'
@@ -660,6 +767,12 @@ def make_blender(args: argparse.Namespace) -> None:
       os.path.join(out, f'transforms_{split}.json'),
       {'camera_angle_x': angle_x, 'frames': frames},
     )
+  _write_json(
+    os.path.join(out, 'scene_info.json'), _scene_info(args, 'blender')
+  )
+  if args.eval_from:
+    copy_eval_splits(args.eval_from, out, args)
+    return
 
   scene.cycles.samples = args.defocus_samples
   os.makedirs(os.path.join(out, 'test_defocus'), exist_ok=True)
@@ -686,9 +799,6 @@ def make_blender(args: argparse.Namespace) -> None:
     os.path.join(out, 'transforms_test_defocus.json'),
     {'camera_angle_x': angle_x, 'frames': frames},
   )
-  _write_json(
-    os.path.join(out, 'scene_info.json'), _scene_info(args, 'blender')
-  )
 
 
 def _scene_info(args: argparse.Namespace, layout: str) -> dict:
@@ -707,7 +817,12 @@ def _scene_info(args: argparse.Namespace, layout: str) -> dict:
     'denoiser': None,
     'view_transform': 'Standard',
     'max_coc_px': MAX_COC_PX,
+    'train_lens': args.train_lens,
   }
+  if args.train_lens != 'none':
+    info['max_train_coc_px'] = args.max_train_coc_px
+  if args.eval_from:
+    info['eval_from'] = args.eval_from
   if layout == 'blender':
     info.update(
       camera_radius=BLENDER_RADIUS, near=BLENDER_NEAR, far=BLENDER_FAR
@@ -1090,6 +1205,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
   parser.add_argument('--threads', type=int, default=2)
   parser.add_argument('--clean', action='store_true', help='Empty out_dir.')
   parser.add_argument(
+    '--train_lens',
+    choices=['none', 'random'],
+    default='none',
+    help='random: photograph each training view through a random thin lens.',
+  )
+  parser.add_argument('--max_train_coc_px', type=float, default=10.0)
+  parser.add_argument(
+    '--eval_from',
+    default=None,
+    help='Copy val/test and the defocus ground truth from this render.',
+  )
+  parser.add_argument(
     '--check',
     action='store_true',
     help='Measure seed agreement on out_dir and the aperture convention.',
@@ -1102,6 +1229,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
   )
   parser.add_argument('--skip_seed_check', action='store_true')
   args = parser.parse_args(argv)
+  if args.layout != 'blender' and (args.train_lens != 'none' or args.eval_from):
+    parser.error('--train_lens and --eval_from need --layout blender')
+  if args.max_train_coc_px <= 0:
+    parser.error('--max_train_coc_px must be positive')
   if args.width is None:
     args.width = 128 if args.layout == 'blender' else 160
   return args
