@@ -78,6 +78,13 @@ def _record_timing(train_dir, from_step, to_step, seconds):
   utils.save_json(path, runs)
 
 
+def _use_sharded_data(config) -> bool:
+  """Whether the training pixels are split over the devices."""
+  if config.train_data_sharding == 'auto':
+    return jax.process_count() > 1
+  return config.train_data_sharding == 'sharded'
+
+
 @cli.exit_on_user_error('train.py')
 def main(argv):
   """Loads the scene, builds the model and trains it, resuming if possible."""
@@ -87,9 +94,17 @@ def main(argv):
   parallel.check_batch_size(config.batch_size, mesh, 'Config.batch_size')
   is_main = jax.process_index() == 0
   os.makedirs(config.train_dir, exist_ok=True)
-  dataset = datasets.load_dataset('train', config)
+  sharded = _use_sharded_data(config)
+  image_shard = train_utils.sharded_image_blocks(mesh) if sharded else None
+  dataset = datasets.load_dataset('train', config, image_shard)
   test_dataset = datasets.load_dataset('test', config)
   print(f'train: {datasets.describe(dataset)}', file=sys.stderr)
+  if sharded:
+    print(
+      f'training pixels sharded: this process holds {dataset.size} of '
+      f'{dataset.num_split_images} images',
+      file=sys.stderr,
+    )
 
   base_rng = jax.random.PRNGKey(config.seed)
   init_rng, base_rng = jax.random.split(base_rng)
@@ -111,9 +126,17 @@ def main(argv):
   if restored_step is not None:
     print(f'resuming from step {start_step}', file=sys.stderr)
 
-  train_step = train_utils.create_train_step(model, config, lr_fn)
+  train_step = train_utils.create_train_step(
+    model, config, lr_fn, mesh if sharded else None
+  )
   render_fn = train_utils.create_render_fn(model, config)
-  data = parallel.replicate(mesh, train_utils.make_train_data(dataset, config))
+  if sharded:
+    sharded_data = train_utils.make_sharded_train_data(dataset, config, mesh)
+    data = sharded_data.data
+  else:
+    data = parallel.replicate(
+      mesh, train_utils.make_train_data(dataset, config)
+    )
   num_pixels = data.rays.origins.shape[0]
   writer = (
     tensorboardX.SummaryWriter(config.train_dir) if is_main else _NullWriter()
@@ -148,10 +171,15 @@ def main(argv):
   for step in range(start_step + 1, last_step_to_run + 1):
     # Per-step draws depend on (seed, step) only, so a resumed run repeats
     # exactly what an uninterrupted one would have done.
-    host_rng = np.random.default_rng([config.seed, step])
-    indices = host_rng.integers(0, num_pixels, config.batch_size, np.int32)
-    # Every process draws the same global batch and keeps its own slice.
-    indices = parallel.shard_batch(mesh, indices)
+    if sharded:
+      indices = train_utils.sample_sharded_indices(
+        sharded_data, mesh, config.seed, step, config.batch_size
+      )
+    else:
+      host_rng = np.random.default_rng([config.seed, step])
+      indices = host_rng.integers(0, num_pixels, config.batch_size, np.int32)
+      # Every process draws the same global batch and keeps its own slice.
+      indices = parallel.shard_batch(mesh, indices)
     step_rng = parallel.replicate(mesh, jax.random.fold_in(base_rng, step))
     state, stats, _ = train_step(step_rng, state, data, indices)
 

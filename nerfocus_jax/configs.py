@@ -45,6 +45,8 @@ class Config:
   blur_kernel_shape: str = 'gaussian'  # 'gaussian' or 'disk'.
   # Optional focal length (world units) for focus breathing; None: f << l.
   focal_length: Optional[float] = None
+  # Train through each training image's recorded lens (False: as pinholes).
+  use_image_lens: bool = True
   # Optimisation.
   seed: int = 0
   batch_size: int = 4096
@@ -63,6 +65,11 @@ class Config:
   adam_beta2: float = 0.999
   adam_eps: float = 1e-6
   max_nonfinite_steps: int = 20  # Stop after this many bad steps in a row.
+  # Training pixels on the devices: 'replicated' (a full copy on each),
+  # 'sharded' (each device holds the images i with i % devices == its index;
+  # each process reads only its devices' images), or 'auto' (sharded when
+  # there is more than one process).
+  train_data_sharding: str = 'auto'
   # Logging, checkpoints, rendering.
   train_dir: str = DEFAULT_TRAIN_DIR
   print_every: int = 100
@@ -104,6 +111,11 @@ def validate_config(config: Config):
     raise ConfigError(
       f'Config.blur_kernel_probs must sum to 1, got {probs} '
       f'(sum {sum(probs):.8g})'
+    )
+  if config.train_data_sharding not in ('auto', 'replicated', 'sharded'):
+    raise ConfigError(
+      'Config.train_data_sharding must be "auto", "replicated" or "sharded", '
+      f'got {config.train_data_sharding!r}'
     )
   if config.blur_kernel_shape not in ('gaussian', 'disk'):
     raise ConfigError(

@@ -10,6 +10,8 @@ Every problem with the files on disk raises DataError with a one-line message
 naming the file and the problem.
 """
 
+from collections.abc import Callable
+from collections.abc import Sequence
 import dataclasses
 import json
 import os
@@ -283,20 +285,34 @@ class Dataset:
     blur_kernel_shape: 'gaussian' or 'disk'.
     kernel_variances: [K] float32 per-axis kernel variances, px^2.
     blurred_images: [K, N, H, W, 3] float32 (train split), else None.
+    num_split_images: number of images in the whole split (also those an
+      image_shard left out).
+    image_indices: [N] index of each loaded image within the whole split.
   """
 
-  def __init__(self, split: str, config: Any):
+  def __init__(
+    self,
+    split: str,
+    config: Any,
+    image_shard: Optional[tuple[Sequence[int], int]] = None,
+  ):
     """Loads a split of the scene at config.data_dir.
 
     Args:
       split: 'train', 'val' or 'test'.
       config: a configs.Config.
+      image_shard: (blocks, num_blocks) to read only the images i of the split
+        with i % num_blocks in blocks (one process's share of a data-parallel
+        run); None reads every image.
 
     Raises:
-      DataError: a scene file is missing or malformed.
+      DataError: a scene file is missing or malformed, or the shard is empty.
     """
     if split not in SPLITS:
       raise ValueError(f'split must be one of {SPLITS}, got {split!r}')
+    self._image_shard = image_shard
+    self.num_split_images = 0
+    self.image_indices = None
     self.split = split
     self.data_dir = config.data_dir
     self.use_ndc = False
@@ -305,6 +321,8 @@ class Dataset:
     self.lens_apertures = None
     self.lens_focus_dists = None
     self._load(config)
+    if not config.use_image_lens:
+      self.lens_apertures = self.lens_focus_dists = None
     self.images = np.asarray(self.images, dtype=np.float32)
     self.camtoworlds = np.asarray(self.camtoworlds, dtype=np.float32)
     self.height, self.width = self.images.shape[1:3]
@@ -329,12 +347,27 @@ class Dataset:
     """Sets names, images, camtoworlds, focal, near, far (subclasses)."""
     raise NotImplementedError
 
+  def _kept(self, num_images: int) -> np.ndarray:
+    """Indices of the split's images to read, given how many it has."""
+    self.num_split_images = num_images
+    indices = np.arange(num_images)
+    if self._image_shard is not None:
+      blocks, num_blocks = self._image_shard
+      indices = indices[np.isin(indices % num_blocks, list(blocks))]
+      if indices.size == 0:
+        raise DataError(
+          f'{self.data_dir}: the {self.split} split has {num_images} images, '
+          f'too few to give one to each of {num_blocks} devices'
+        )
+    self.image_indices = indices
+    return indices
+
   def _image_rays(self) -> utils.Rays:
     """The images' rays, through each image's lens where it has one.
 
     Images photographed with a known thin lens (lens_apertures > 0) get rays
     that carry that lens, so training renders them defocused; the others are
-    pinholes (aperture 0).
+    pinholes (aperture 0), as are all images with Config.use_image_lens False.
     """
     if self.lens_apertures is None:
       return self.make_rays(self.camtoworlds)
@@ -429,10 +462,20 @@ def _frame_image_path(data_dir: str, file_path: str) -> str:
 
 
 def _load_blender_frames(
-  json_path: str, data_dir: str, config: Any
+  json_path: str,
+  data_dir: str,
+  config: Any,
+  kept: Optional[Callable[[int], np.ndarray]] = None,
 ) -> tuple[dict[str, Any], list[str], np.ndarray, np.ndarray, float]:
-  """Loads a transforms file's frames: meta, names, images, c2ws, focal."""
+  """Loads a transforms file's frames: meta, names, images, c2ws, focal.
+
+  kept(n), where given, picks the frames to load (the rest are not read);
+  meta['frames'] is then only those.
+  """
   meta = _read_transforms(json_path)
+  if kept is not None:
+    frames = meta['frames']
+    meta = {**meta, 'frames': [frames[i] for i in kept(len(frames))]}
   frames = meta['frames']
   paths = [_frame_image_path(data_dir, f['file_path']) for f in frames]
   factor = max(int(config.factor), 1)
@@ -467,7 +510,7 @@ class Blender(Dataset):
     if self.split == 'val' and not os.path.isfile(json_path):
       json_path = test_path
     meta, self.names, self.images, self.camtoworlds, self.focal = (
-      _load_blender_frames(json_path, self.data_dir, config)
+      _load_blender_frames(json_path, self.data_dir, config, self._kept)
     )
     self.near, self.far = config.near, config.far
     self.depths = self._load_depths(meta, json_path, config)
@@ -690,6 +733,19 @@ def _load_llff_scene(data_dir: str) -> _LLFFScene:
   )
 
 
+def _llff_folder(data_dir: str, base: str, factor: int) -> tuple[str, int]:
+  """The folder to read and the downsampling still left to do.
+
+  {base}_{factor}/ if it exists (nothing left to do), else {base}/ with factor.
+  """
+  if factor > 1:
+    folder = os.path.join(data_dir, f'{base}_{factor}')
+    if os.path.isdir(folder):
+      return folder, 1
+    return os.path.join(data_dir, base), factor
+  return os.path.join(data_dir, base), 1
+
+
 def _load_llff_images(
   data_dir: str, base: str, factor: int, names: Optional[list[str]] = None
 ) -> tuple[list[str], np.ndarray]:
@@ -704,12 +760,7 @@ def _load_llff_images(
   Returns:
     names and [N, H, W, 3] float32 images.
   """
-  folder = os.path.join(data_dir, base)
-  todo = 1
-  if factor > 1:
-    folder = os.path.join(data_dir, f'{base}_{factor}')
-    if not os.path.isdir(folder):
-      folder, todo = os.path.join(data_dir, base), factor
+  folder, todo = _llff_folder(data_dir, base, factor)
   if names is None:
     names = _list_images(folder)
   else:
@@ -769,9 +820,8 @@ class LLFF(Dataset):
 
   def _load(self, config: Any):
     scene = _load_llff_scene(self.data_dir)
-    names, images = _load_llff_images(
-      self.data_dir, 'images', int(config.factor)
-    )
+    folder, _ = _llff_folder(self.data_dir, 'images', int(config.factor))
+    names = _list_images(folder)
     rows = scene.poses.shape[0]
     pose_path = os.path.join(self.data_dir, 'poses_bounds.npy')
     if len(names) != rows:
@@ -790,14 +840,17 @@ class LLFF(Dataset):
         f'{pose_path}: the {self.split} split is empty ({rows} images, '
         f'llffhold={config.llffhold})'
       )
+    indices = indices[self._kept(indices.size)]
     self.poses_bounds_indices = indices
     self.names = [names[i] for i in indices]
-    self.images = images[indices]
+    _, self.images = _load_llff_images(
+      self.data_dir, 'images', int(config.factor), self.names
+    )
     self.camtoworlds = scene.poses[indices]
     self.bounds = scene.bounds[indices].astype(np.float32)
     self.all_camtoworlds = scene.poses.astype(np.float32)
     self.all_bounds = scene.bounds.astype(np.float32)
-    self.focal = _llff_focal(scene, 0, images.shape[2])
+    self.focal = _llff_focal(scene, 0, self.images.shape[2])
     self.scene_scale = scene.scale
     lens_path = os.path.join(self.data_dir, LLFF_LENS_FILE)
     if os.path.isfile(lens_path):
@@ -906,13 +959,19 @@ def _loader(config: Any) -> type[Dataset]:
   return DATASETS[config.dataset_loader]
 
 
-def load_dataset(split: str, config: Any) -> Dataset:
+def load_dataset(
+  split: str,
+  config: Any,
+  image_shard: Optional[tuple[Sequence[int], int]] = None,
+) -> Dataset:
   """Loads one split of the scene at config.data_dir.
 
   Args:
     split: 'train', 'val' or 'test'.
     config: a configs.Config (dataset_loader, data_dir, white_bkgd, factor,
       llffhold, use_ndc, near, far, blur_kernel_sizes, blur_kernel_shape).
+    image_shard: optional (blocks, num_blocks): read only the images i with
+      i % num_blocks in blocks (see Dataset).
 
   Returns:
     The Dataset.
@@ -920,7 +979,7 @@ def load_dataset(split: str, config: Any) -> Dataset:
   Raises:
     DataError: a scene file is missing or malformed.
   """
-  return _loader(config)(split, config)
+  return _loader(config)(split, config, image_shard)
 
 
 def load_defocus(config: Any) -> Optional[DefocusSet]:

@@ -11,6 +11,7 @@ from typing import Any
 from typing import Optional
 
 import jax
+import jax.numpy as jnp
 from jax.sharding import Mesh
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec
@@ -74,3 +75,68 @@ def round_up_chunk(chunk_size: int, mesh: Mesh) -> int:
   """The smallest multiple of the device count that is >= chunk_size."""
   count = mesh.devices.size
   return -(-chunk_size // count) * count
+
+
+def local_blocks(mesh: Mesh) -> list[int]:
+  """Positions (along 'data') of the mesh devices this process owns."""
+  return [
+    d
+    for d, device in enumerate(mesh.devices.reshape(-1))
+    if device.process_index == jax.process_index()
+  ]
+
+
+def assemble_blocks(
+  mesh: Mesh, blocks: dict[int, np.ndarray], axis: int = 0
+) -> jax.Array:
+  """A global array split over 'data' along axis, from this process's blocks.
+
+  Args:
+    mesh: the 'data' mesh.
+    blocks: position d -> the block device d holds, for every d of
+      local_blocks(mesh); all blocks have one shape.
+    axis: the axis the blocks are stacked along.
+
+  Returns:
+    The global array: its block d along axis lives on device d only.
+  """
+  devices = mesh.devices.reshape(-1)
+  first = np.asarray(next(iter(blocks.values())))
+  shape = list(first.shape)
+  shape[axis] *= devices.size
+  spec = [None] * first.ndim
+  spec[axis] = DATA_AXIS
+  sharding = NamedSharding(mesh, PartitionSpec(*spec))
+  arrays = [jax.device_put(np.asarray(blocks[d]), devices[d]) for d in blocks]
+  return jax.make_array_from_single_device_arrays(
+    tuple(shape), sharding, arrays
+  )
+
+
+def gather_blocks(mesh: Mesh, blocks: Any, indices: jax.Array, axis: int = 0):
+  """Each device gathers from its own block with its own local indices.
+
+  Args:
+    mesh: the 'data' mesh.
+    blocks: a pytree of arrays split over 'data' along axis.
+    indices: [B] int32 split over 'data'; device d's entries index into its
+      block (0 <= i < block length).
+    axis: the blocked axis of every leaf.
+
+  Returns:
+    The pytree with axis replaced by B, split over 'data'. No data moves
+    between devices.
+  """
+  spec = [None] * (axis + 1)
+  spec[axis] = DATA_AXIS
+  block_spec = PartitionSpec(*spec)
+
+  def local(tree, idx):
+    return jax.tree.map(lambda x: jnp.take(x, idx, axis=axis), tree)
+
+  return jax.shard_map(
+    local,
+    mesh=mesh,
+    in_specs=(block_spec, PartitionSpec(DATA_AXIS)),
+    out_specs=block_spec,
+  )(blocks, indices)

@@ -8,6 +8,7 @@ from typing import Optional
 import flax
 from flax.training import train_state
 import jax
+from jax.experimental import multihost_utils
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -64,6 +65,108 @@ def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
     radius_scales=scales.astype(np.float32),
     kernel_logits=logits.astype(np.float32),
   )
+
+
+@flax.struct.dataclass
+class ShardedTrainData:
+  """TrainData split over the devices, and how to sample it.
+
+  Attributes:
+    data: TrainData whose pixel axis is split over the mesh's 'data' axis:
+      block d (of D devices) holds the pixels of the split's images d, d + D,
+      ... padded to one block length.
+    valid: [D] number of real (unpadded) pixels in each block (host).
+  """
+
+  data: TrainData
+  valid: np.ndarray = flax.struct.field(pytree_node=False)
+
+
+def sharded_image_blocks(mesh: Any) -> tuple[list[int], int]:
+  """The image_shard argument for loading this process's training images."""
+  return parallel.local_blocks(mesh), int(mesh.devices.size)
+
+
+def make_sharded_train_data(
+  dataset: Any, config: configs.Config, mesh: Any
+) -> ShardedTrainData:
+  """Builds this process's blocks of the sharded training data.
+
+  Args:
+    dataset: the train split loaded with image_shard =
+      sharded_image_blocks(mesh) (or every image).
+    config: supplies blur_kernel_probs.
+    mesh: the 'data' mesh.
+
+  Returns:
+    ShardedTrainData with global device arrays.
+  """
+  host = make_train_data(dataset, config)
+  num_blocks = int(mesh.devices.size)
+  pixels = dataset.height * dataset.width
+  per_block = -(-dataset.num_split_images // num_blocks) * pixels
+  image_block = np.asarray(dataset.image_indices) % num_blocks
+  ray_blocks, image_blocks = {}, {}
+  for d in parallel.local_blocks(mesh):
+    mine = np.flatnonzero(image_block == d)
+    if mine.size == 0:
+      raise ValueError(
+        f'device {d} of {num_blocks} has no training image: load the train '
+        'split with image_shard=sharded_image_blocks(mesh)'
+      )
+    pix = (mine[:, None] * pixels + np.arange(pixels)).reshape(-1)
+    # Padding repeats the block's first pixel; it is never sampled.
+    pix = np.concatenate([pix, np.full(per_block - pix.size, pix[0])])
+    ray_blocks[d] = jax.tree.map(lambda x, p=pix: x[p], host.rays)
+    image_blocks[d] = host.images[:, pix]
+  rays = jax.tree.map(
+    lambda *leaves: parallel.assemble_blocks(
+      mesh, dict(zip(ray_blocks, leaves, strict=True))
+    ),
+    *ray_blocks.values(),
+  )
+  images = parallel.assemble_blocks(mesh, image_blocks, axis=1)
+  valid = (
+    np.array(
+      [
+        len(range(d, dataset.num_split_images, num_blocks))
+        for d in range(num_blocks)
+      ]
+    )
+    * pixels
+  )
+  small = parallel.replicate(mesh, (host.radius_scales, host.kernel_logits))
+  return ShardedTrainData(
+    data=TrainData(
+      rays=rays,
+      images=images,
+      radius_scales=small[0],
+      kernel_logits=small[1],
+    ),
+    valid=valid,
+  )
+
+
+def sample_sharded_indices(
+  sharded: ShardedTrainData, mesh: Any, seed: int, step: int, batch_size: int
+) -> jax.Array:
+  """One step's batch: batch_size / D block-local pixel indices per device.
+
+  Each device's draw depends on (seed, step, device position) only, so the
+  batch is the same whichever process draws it and however many processes
+  share the devices.
+
+  Returns:
+    [batch_size] int32 split over 'data'.
+  """
+  per_device = batch_size // int(mesh.devices.size)
+  blocks = {
+    d: np.random.default_rng([seed, step, d]).integers(
+      0, sharded.valid[d], per_device, np.int32
+    )
+    for d in parallel.local_blocks(mesh)
+  }
+  return parallel.assemble_blocks(mesh, blocks)
 
 
 def lossfun_mse(rgb: jax.Array, target: jax.Array) -> jax.Array:
@@ -136,7 +239,10 @@ def _tree_all_finite(tree: Any) -> jax.Array:
 
 
 def create_train_step(
-  model: models.Model, config: configs.Config, lr_fn: Callable
+  model: models.Model,
+  config: configs.Config,
+  lr_fn: Callable,
+  sharded_mesh: Optional[Any] = None,
 ) -> Callable:
   """Builds the P-training step, jitted (unless config.disable_jit).
 
@@ -151,18 +257,28 @@ def create_train_step(
     model: the Model.
     config: the run configuration.
     lr_fn: the learning-rate schedule (for the stats).
+    sharded_mesh: the mesh when data is split over it (ShardedTrainData.data,
+      indices block-local, see sample_sharded_indices); None when data is
+      replicated and indices index all pixels.
 
   Returns:
     train_step(rng, state, data, indices) -> (new_state, stats, rng), with
     data a TrainData and indices [batch_size] int32 pixel indices into it.
   """
 
+  def gather(data, kernel, indices):
+    if sharded_mesh is not None:
+      rays = parallel.gather_blocks(sharded_mesh, data.rays, indices)
+      images = parallel.gather_blocks(sharded_mesh, data.images, indices, 1)
+      return rays, images[kernel]
+    rays = jax.tree.map(lambda x: x[indices], data.rays)
+    # One gather (kernel, pixel): never materialise a whole kernel slice.
+    return rays, data.images[kernel, indices]
+
   def train_step(rng, state, data, indices):
     rng, kernel_key, render_key = jax.random.split(rng, 3)
     kernel = jax.random.categorical(kernel_key, data.kernel_logits)
-    rays = jax.tree.map(lambda x: x[indices], data.rays)
-    # One gather (kernel, pixel): never materialise a whole kernel slice.
-    target = data.images[kernel, indices]
+    rays, target = gather(data, kernel, indices)
     radius_scale = data.radius_scales[kernel]
 
     def loss_fn(params):
@@ -267,6 +383,9 @@ def render_image(
     if mesh is not None:
       chunk = parallel.shard_batch(mesh, chunk)
     out = render_fn(params, chunk)
+    if jax.process_count() > 1:
+      # Each process holds only its devices' rays: gather the whole chunk.
+      out = multihost_utils.process_allgather(out, tiled=True)
     chunks.append({k: np.asarray(v)[:n] for k, v in out.items()})
     if progress is not None:
       progress(stop, total)

@@ -10,6 +10,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import scene_fixtures  # noqa: E402
 
 from nerfocus_jax import configs  # noqa: E402
+from nerfocus_jax import models  # noqa: E402, F401  (registers gin configurables)
 
 DEBUG_GIN = os.path.join(configs.REPO_DIR, 'gin_configs', 'debug.gin')
 

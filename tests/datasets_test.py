@@ -515,3 +515,15 @@ def test_llff_lens_json_unknown_image(tmp_path):
     json.dump({'nope.png': {'aperture': 0.1, 'focus_distance': 4.0}}, f)
   with pytest.raises(datasets.DataError, match='lens.json: no image named'):
     datasets.load_dataset('train', _config(tmp_path, dataset_loader='llff'))
+
+
+def test_image_shard_reads_only_its_images(debug_config):
+  config = debug_config()
+  full = datasets.load_dataset('train', config)
+  part = datasets.load_dataset('train', config, ([1, 3], 5))
+  assert part.num_split_images == full.size == 12
+  np.testing.assert_array_equal(part.image_indices, [1, 3, 6, 8, 11])
+  np.testing.assert_array_equal(part.images, full.images[[1, 3, 6, 8, 11]])
+  assert part.names == [full.names[i] for i in [1, 3, 6, 8, 11]]
+  with pytest.raises(datasets.DataError, match='too few to give one'):
+    datasets.load_dataset('train', config, ([12], 13))

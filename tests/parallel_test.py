@@ -10,6 +10,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import numpy as np
 import pytest
 
@@ -85,3 +86,168 @@ def test_indivisible_batch_is_a_clear_error(tiny_scene, batch):
   proc = _run(tiny_scene, 4, batch)
   assert proc.returncode != 0
   assert 'not divisible by the 4 devices' in proc.stderr
+
+
+SHARDED_SCRIPT = textwrap.dedent(
+  """
+  import json, sys
+  import jax, numpy as np
+  from nerfocus_jax import configs, datasets, parallel, train_utils
+  scene = sys.argv[1]
+  configs.parse_gin([sys.argv[2]], ['Config.batch_size = 64'],
+                    data_dir=scene, train_dir='/tmp/unused')
+  config = configs.load_config()
+  mesh = parallel.make_mesh()
+  d_count = mesh.devices.size
+  full = datasets.load_dataset('train', config)
+  part = datasets.load_dataset(
+      'train', config, train_utils.sharded_image_blocks(mesh))
+  model, state0, lr_fn = train_utils.create_train_state(
+      jax.random.PRNGKey(0), full, config)
+  sharded = train_utils.make_sharded_train_data(part, config, mesh)
+  replicated = parallel.replicate(
+      mesh, train_utils.make_train_data(full, config))
+  step_s = train_utils.create_train_step(model, config, lr_fn, mesh)
+  step_r = train_utils.create_train_step(model, config, lr_fn)
+  host0 = jax.device_get(state0)
+  pixels = full.height * full.width
+  per = config.batch_size // d_count
+  out = {}
+  for name in ('sharded', 'replicated'):
+    state = parallel.replicate(mesh, host0)
+    losses = []
+    for i in range(10):
+      local = train_utils.sample_sharded_indices(
+          sharded, mesh, 0, i, config.batch_size)
+      rng = parallel.replicate(mesh, jax.random.PRNGKey(i))
+      if name == 'sharded':
+        state, stats, _ = step_s(rng, state, sharded.data, local)
+      else:
+        # The same pixels as global indices: block d holds images d, d+D, ...
+        loc = np.asarray(local)
+        block = np.repeat(np.arange(d_count), per)
+        img = block + d_count * (loc // pixels)
+        idx = (img * pixels + loc % pixels).astype(np.int32)
+        state, stats, _ = step_r(
+            rng, state, replicated, parallel.shard_batch(mesh, idx))
+      losses.append(float(stats['loss']))
+    flat = np.concatenate([np.ravel(x) for x in
+                           jax.tree.leaves(jax.device_get(state.params))])
+    out[name] = {'losses': losses, 'params': flat[:2000].tolist()}
+  out['images_loaded'] = part.size
+  out['valid'] = sharded.valid.tolist()
+  out['block_shards'] = [
+      s.data.shape[1] for s in sharded.data.images.addressable_shards]
+  print(json.dumps(out))
+  """
+)
+
+
+def test_sharded_training_data_matches_replicated(tiny_scene):
+  env = dict(os.environ, JAX_PLATFORMS='cpu')
+  env['XLA_FLAGS'] = '--xla_force_host_platform_device_count=4'
+  debug = os.path.join(configs.REPO_DIR, 'gin_configs', 'debug.gin')
+  proc = subprocess.run(
+    [sys.executable, '-c', SHARDED_SCRIPT, tiny_scene, debug],
+    capture_output=True,
+    text=True,
+    env=env,
+    timeout=600,
+  )
+  assert proc.returncode == 0, proc.stderr
+  out = json.loads(proc.stdout.strip().splitlines()[-1])
+  # Each device holds only its 3 of the 12 images' pixels.
+  assert out['block_shards'] == [3 * 256] * 4
+  assert out['valid'] == [3 * 256] * 4
+  np.testing.assert_allclose(
+    out['sharded']['losses'], out['replicated']['losses'], rtol=1e-5
+  )
+  np.testing.assert_allclose(
+    out['sharded']['params'], out['replicated']['params'], rtol=1e-4, atol=1e-6
+  )
+
+
+def _free_port():
+  import socket  # noqa: PLC0415
+
+  with socket.socket() as s:
+    s.bind(('localhost', 0))
+    return s.getsockname()[1]
+
+
+def _train_cmd(scene, train_dir, *extra):
+  debug = os.path.join(configs.REPO_DIR, 'gin_configs', 'debug.gin')
+  return [
+    sys.executable,
+    os.path.join(configs.REPO_DIR, 'train.py'),
+    f'--gin_configs={debug}',
+    f'--data_dir={scene}',
+    f'--train_dir={train_dir}',
+    '--gin_bindings=Config.max_steps = 6',
+    *extra,
+  ]
+
+
+def _params(scene, train_dir):
+  from nerfocus_jax import cli  # noqa: PLC0415
+  from nerfocus_jax import datasets  # noqa: PLC0415
+
+  debug = os.path.join(configs.REPO_DIR, 'gin_configs', 'debug.gin')
+  configs.parse_gin([debug], [], data_dir=scene, train_dir=train_dir)
+  config = configs.load_config()
+  test = datasets.load_dataset('test', config)
+  _, params, step = cli.load_trained_model(config, test)
+  leaves = [np.ravel(np.asarray(x)) for x in jax.tree.leaves(params)]
+  return step, np.concatenate(leaves)
+
+
+def test_two_processes_train_like_one_with_the_same_devices(
+  tiny_scene, tmp_path
+):
+  """Real multi-process training (jax.distributed over localhost, 2 x 2 CPU
+  devices, each process reading 6 of the 12 images) matches one process
+  with 4 devices and the same sharded data."""
+  env = dict(os.environ, JAX_PLATFORMS='cpu')
+  env['XLA_FLAGS'] = '--xla_force_host_platform_device_count=2'
+  port = _free_port()
+  multi = str(tmp_path / 'multi')
+  procs = [
+    subprocess.Popen(
+      _train_cmd(
+        tiny_scene,
+        multi,
+        f'--coordinator_address=localhost:{port}',
+        '--num_processes=2',
+        f'--process_id={i}',
+      ),
+      stdout=subprocess.PIPE,
+      stderr=subprocess.STDOUT,
+      text=True,
+      env=env,
+    )
+    for i in range(2)
+  ]
+  logs = [p.communicate(timeout=600)[0] for p in procs]
+  for p, log in zip(procs, logs, strict=True):
+    assert p.returncode == 0, log
+  assert all('holds 6 of 12 images' in log for log in logs)
+  env['XLA_FLAGS'] = '--xla_force_host_platform_device_count=4'
+  single = str(tmp_path / 'single')
+  proc = subprocess.run(
+    _train_cmd(
+      tiny_scene,
+      single,
+      "--gin_bindings=Config.train_data_sharding = 'sharded'",
+    ),
+    capture_output=True,
+    text=True,
+    env=env,
+    timeout=600,
+  )
+  assert proc.returncode == 0, proc.stderr
+  # One checkpoint directory, written once, by the multi-process run.
+  assert sorted(os.listdir(os.path.join(multi, 'checkpoints'))) == ['6']
+  step_a, a = _params(tiny_scene, multi)
+  step_b, b = _params(tiny_scene, single)
+  assert step_a == step_b == 6
+  np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
