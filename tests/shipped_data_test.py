@@ -225,3 +225,38 @@ def test_scene_checks():
   depth = checks['depth_pass']
   assert depth['max_abs_error'] < 1e-3
   assert depth['ray_distance_at_corner'] - depth['plane_distance'] > 0.1
+
+
+DEFOCUSED_DIR = os.path.join(DATA_DIR, 'demo_blender_defocused')
+
+
+def test_defocused_variant():
+  """Every training view carries its lens; the eval splits are the demo's."""
+  meta = _load_json(os.path.join(DEFOCUSED_DIR, 'transforms_train.json'))
+  info = _load_json(os.path.join(DEFOCUSED_DIR, 'scene_info.json'))
+  assert info['train_lens'] == 'random'
+  for frame in meta['frames']:
+    lens = frame['lens']
+    assert 0 < lens['aperture'] < 2.0
+    assert 2.0 < lens['focus_distance'] < 6.0
+    image = _read_image(
+      os.path.join(DEFOCUSED_DIR, frame['file_path'] + '.png')
+    )
+    assert image.shape == (128, 128, 4)
+  demo = _load_json(os.path.join(BLENDER_DIR, 'transforms_train.json'))
+  poses = np.array([f['transform_matrix'] for f in meta['frames']])
+  np.testing.assert_allclose(
+    poses, [f['transform_matrix'] for f in demo['frames']], atol=1e-6
+  )
+  for name in ('transforms_test.json', 'transforms_test_defocus.json'):
+    assert _load_json(os.path.join(DEFOCUSED_DIR, name)) == _load_json(
+      os.path.join(BLENDER_DIR, name)
+    )
+  for frame in _load_json(os.path.join(BLENDER_DIR, 'transforms_test.json'))[
+    'frames'
+  ]:
+    path = frame['file_path'] + '.png'
+    a = _read_image(os.path.join(DEFOCUSED_DIR, path))
+    np.testing.assert_array_equal(
+      a, _read_image(os.path.join(BLENDER_DIR, path))
+    )
