@@ -29,6 +29,7 @@ METHODS = {
   'nerf': ['gin_configs/baselines/nerf.gin'],
   'mipnerf': ['gin_configs/baselines/mipnerf.gin'],
   'nerfocus': [],
+  'nerfocus_anneal': ['gin_configs/blur/anneal.gin'],
 }
 SIZES = {
   'tiny': [
@@ -55,8 +56,22 @@ def run_one(method, size, seed, stages, args):
     f'Config.max_steps = {stages[-1]}',
     'Config.eval_every = 0',
   ]
+  # Each stage's evaluation is kept in TRAIN_DIR/curve.json: once a run has
+  # moved past a stage, its checkpoint is gone and cannot be re-evaluated.
+  curve_path = os.path.join(train_dir, 'curve.json')
+  done = {}
+  if os.path.isfile(curve_path):
+    done = {p['stop_at_step']: p for p in utils.load_json(curve_path)}
   curve = []
   for stage in stages:
+    if stage in done:
+      curve.append(done[stage])
+      continue
+    if _trained_to(train_dir, stage + 1):
+      raise RuntimeError(
+        f'{train_dir} is trained past step {stage} but has no evaluation '
+        'of it; use another --work_dir or add the stage to the first run'
+      )
     stage_bindings = bindings + [f'Config.stop_at_step = {stage}']
     if not _trained_to(train_dir, stage):
       common.train(
@@ -72,19 +87,23 @@ def run_one(method, size, seed, stages, args):
     seconds = sum(t['seconds'] for t in timing if t['to_step'] <= stage)
     curve.append(
       {
+        'stop_at_step': stage,
         'step': metrics['step'],
         'seconds': seconds,
         'psnr': metrics['psnr'],
         'ssim': metrics['ssim'],
+        'num_params': metrics['num_params'],
       }
     )
+    done[stage] = curve[-1]
+    utils.save_json(curve_path, [done[k] for k in sorted(done)])
     print(json.dumps({'run': name, **curve[-1]}), flush=True)
   return {
     'run': name,
     'method': method,
     'size': size,
     'seed': seed,
-    'num_params': metrics['num_params'],
+    'num_params': curve[-1]['num_params'],
     'curve': curve,
   }
 

@@ -43,6 +43,10 @@ class Config:
   blur_kernel_sizes: tuple[int, ...] = (1,)
   blur_kernel_probs: tuple[float, ...] = (1.0,)
   blur_kernel_shape: str = 'gaussian'  # 'gaussian' or 'disk'.
+  # Optional anneal: from step blur_anneal_start * max_steps the kernel
+  # probabilities move linearly to blur_kernel_probs_final at max_steps.
+  blur_kernel_probs_final: Optional[tuple[float, ...]] = None
+  blur_anneal_start: float = 0.5
   # Optional focal length (world units) for focus breathing; None: f << l.
   focal_length: Optional[float] = None
   # Train through each training image's recorded lens (False: as pinholes).
@@ -111,6 +115,23 @@ def validate_config(config: Config):
     raise ConfigError(
       f'Config.blur_kernel_probs must sum to 1, got {probs} '
       f'(sum {sum(probs):.8g})'
+    )
+  final = config.blur_kernel_probs_final
+  if final is not None:
+    final = tuple(final)
+    if len(final) != len(sizes) or any(p < 0 for p in final):
+      raise ConfigError(
+        'Config.blur_kernel_probs_final needs one probability >= 0 per '
+        f'kernel size {sizes}, got {final}'
+      )
+    if abs(sum(final) - 1.0) > PROB_SUM_ATOL:
+      raise ConfigError(
+        f'Config.blur_kernel_probs_final must sum to 1, got {final}'
+      )
+  if not 0.0 <= config.blur_anneal_start <= 1.0:
+    raise ConfigError(
+      'Config.blur_anneal_start must be in [0, 1], got '
+      f'{config.blur_anneal_start}'
     )
   if config.train_data_sharding not in ('auto', 'replicated', 'sharded'):
     raise ConfigError(

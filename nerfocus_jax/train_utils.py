@@ -169,6 +169,31 @@ def sample_sharded_indices(
   return parallel.assemble_blocks(mesh, blocks)
 
 
+def kernel_logits_at(
+  step: jax.Array, config: configs.Config, logits: jax.Array
+) -> jax.Array:
+  """The blur kernels' log-probabilities at a step, annealed if configured.
+
+  Args:
+    step: the (traced) step number.
+    config: blur_kernel_probs, blur_kernel_probs_final, blur_anneal_start,
+      max_steps.
+    logits: [K] the log-probabilities without an anneal.
+
+  Returns:
+    [K] logits; probabilities move linearly from blur_kernel_probs at step
+    blur_anneal_start * max_steps to blur_kernel_probs_final at max_steps.
+  """
+  if config.blur_kernel_probs_final is None:
+    return logits
+  start = jnp.asarray(config.blur_kernel_probs, jnp.float32)
+  final = jnp.asarray(config.blur_kernel_probs_final, jnp.float32)
+  begin = config.blur_anneal_start * config.max_steps
+  frac = (step - begin) / max(config.max_steps - begin, 1.0)
+  probs = start + (final - start) * jnp.clip(frac, 0.0, 1.0)
+  return jnp.where(probs > 0, jnp.log(jnp.maximum(probs, 1e-30)), -1e30)
+
+
 def lossfun_mse(rgb: jax.Array, target: jax.Array) -> jax.Array:
   """Mean squared error over rays and channels."""
   return jnp.mean((rgb - target) ** 2)
@@ -277,7 +302,8 @@ def create_train_step(
 
   def train_step(rng, state, data, indices):
     rng, kernel_key, render_key = jax.random.split(rng, 3)
-    kernel = jax.random.categorical(kernel_key, data.kernel_logits)
+    logits = kernel_logits_at(state.step, config, data.kernel_logits)
+    kernel = jax.random.categorical(kernel_key, logits)
     rays, target = gather(data, kernel, indices)
     radius_scale = data.radius_scales[kernel]
 

@@ -47,6 +47,10 @@ def test_defaults_use_demo():
     ('Config.blur_kernel_shape = "box"', 'blur_kernel_shape'),
     ('Config.batch_size = 0', 'batch_size'),
     ('Config.near = 7.0', 'near'),
+    ('Config.blur_kernel_probs_final = (1.0,)', 'one probability >= 0'),
+    ('Config.blur_kernel_probs_final = (0.6, 0.6)', 'final must sum to 1'),
+    ('Config.blur_anneal_start = 1.5', 'blur_anneal_start'),
+    ('Config.train_data_sharding = "some"', 'train_data_sharding'),
   ],
 )
 def test_bad_values_are_named(binding, message):

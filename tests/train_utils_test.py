@@ -70,6 +70,27 @@ def test_kernel_draws_follow_probabilities(debug_config):
   np.testing.assert_allclose(data.images[0], dataset.images.reshape(-1, 3))
 
 
+def test_kernel_anneal_moves_probabilities(debug_config):
+  config = debug_config(
+    'Config.max_steps = 100',
+    'Config.blur_kernel_probs = (0.5, 0.5)',
+    'Config.blur_kernel_probs_final = (1.0, 0.0)',
+    'Config.blur_anneal_start = 0.4',
+  )
+  base = jnp.log(jnp.asarray([0.5, 0.5]))
+  for step, p0 in [(0, 0.5), (40, 0.5), (70, 0.75), (100, 1.0), (150, 1.0)]:
+    logits = train_utils.kernel_logits_at(jnp.asarray(step), config, base)
+    probs = jax.nn.softmax(logits)
+    np.testing.assert_allclose(probs, [p0, 1 - p0], atol=1e-6)
+  # The jitted step draws only kernel 0 once the anneal is over.
+  _, _, state, train_step, data = _setup(config)
+  state = state.replace(step=jnp.asarray(100, jnp.int32))
+  indices = np.arange(config.batch_size, dtype=np.int32)
+  for i in range(8):
+    state, stats, _ = train_step(jax.random.PRNGKey(i), state, data, indices)
+    assert int(stats['kernel']) == 0
+
+
 def test_loss_falls(debug_config):
   config = debug_config('Config.max_steps = 120', 'Config.batch_size = 128')
   _, _, state, train_step, data = _setup(config)
