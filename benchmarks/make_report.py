@@ -69,6 +69,91 @@ def speed_accuracy_section(report, name):
   return lines + ['']
 
 
+def size_sweep_section(report):
+  lines = ['## Model no more than the scene needs: size sweep', '']
+  lines += _header(report)
+  lines += ['![size sweep](benchmarks/results/size_sweep.png)', '']
+  table = sorted(report['table'], key=lambda r: r['num_params'])
+  best = max(r['psnr'] for r in table)
+  within = [r for r in table if r['psnr'] >= best - 0.5]
+  smallest = min(within, key=lambda r: (r['num_params'], r['seconds']))
+  lines += [
+    '| run | params | steps | train time (s) | test PSNR (dB) | SSIM | '
+    'below best (dB) |',
+    '|---|---|---|---|---|---|---|',
+  ]
+  for r in table:
+    lines.append(
+      f'| {r["run"]} | {r["num_params"]:,} | {r["steps"]} | '
+      f'{r["seconds"]:.0f} | {r["psnr"]:.2f} | {r["ssim"]:.4f} | '
+      f'{best - r["psnr"]:.2f} |'
+    )
+  lines += [
+    '',
+    f'Best: {best:.2f} dB. Smallest model within 0.5 dB of it: '
+    f'**{smallest["run"]}** ({smallest["num_params"]:,} params, '
+    f'{smallest["psnr"]:.2f} dB).',
+  ]
+  return lines + ['']
+
+
+def price_section(report):
+  lines = ['## The price of defocus at A = 0', ''] + _header(report)
+  lines += [
+    '| method | params | steps | seeds | test PSNR at A = 0 (mean) | std | '
+    'SSIM (mean) | defocus PSNR, seed 0 | train time (s, mean) |',
+    '|---|---|---|---|---|---|---|---|---|',
+  ]
+  for name, r in report['methods'].items():
+    seeds = ','.join(str(x) for x in r['seeds'])
+    lines.append(
+      f'| {name} | {r["num_params"]:,} | {r["steps"]} | {seeds} | '
+      f'{r["psnr_mean"]:.2f} | {r["psnr_std"]:.2f} | {r["ssim_mean"]:.4f} | '
+      f'{r["defocus_psnr_seed0"]:.2f} | {r["seconds_mean"]:.0f} |'
+    )
+  lines += [
+    '',
+    '| method | price at A = 0 (dB, mip-NeRF minus it) | standard error | '
+    'defocus gain over mip-NeRF (dB) |',
+    '|---|---|---|---|',
+  ]
+  for name, r in report['prices'].items():
+    lines.append(
+      f'| {name} | {r["price_db"]:+.2f} | {r["stderr_db"]:.2f} | '
+      f'{r["defocus_gain_db"]:+.2f} |'
+    )
+  return lines + ['']
+
+
+def defocused_training_section(report):
+  lines = ['## Training from defocused photos', ''] + _header(report)
+  scene = report['scene']
+  lines += [
+    f'{scene["train_views"]} training views, each through its own thin lens '
+    f'(apertures {scene["aperture_range"][0]:.3f} to '
+    f'{scene["aperture_range"][1]:.3f}, largest circle of confusion per view '
+    f'up to {scene["max_train_coc_px"]:g} px); the same all-in-focus test '
+    'views and defocus ground truth for every run.',
+    '',
+    '![defocused training](benchmarks/results/defocused_training.png)',
+    '',
+    '| run | training photos | params | steps | train time (s) | '
+    'test PSNR at A = 0 | SSIM | defocus PSNR | defocus SSIM |',
+    '|---|---|---|---|---|---|---|---|---|',
+  ]
+  for r in report['results']:
+    lines.append(
+      f'| {r["run"]} | {r["data_dir"]} | {r["num_params"]:,} | '
+      f'{r["steps"]} | {r["seconds"]:.0f} | {r["psnr"]:.2f} | '
+      f'{r["ssim"]:.4f} | {r["defocus_psnr"]:.2f} | '
+      f'{r["defocus_ssim"]:.4f} |'
+    )
+  lines.append('')
+  for key, value in report['gaps'].items():
+    lines.append(f'- {key}: {value:+.2f} dB')
+  return lines + ['']
+
+
 def defocus_section(report):
   lines = ['## Defocus accuracy against path-traced ground truth', '']
   lines += _header(report)
@@ -184,6 +269,15 @@ def main():
     if name.startswith('speed_accuracy') and name.endswith('.json'):
       stem = name[: -len('.json')]
       lines += speed_accuracy_section(_load(stem), stem)
+  report = _load('size_sweep')
+  if report:
+    lines += size_sweep_section(report)
+  report = _load('price_of_defocus')
+  if report:
+    lines += price_section(report)
+  report = _load('defocused_training')
+  if report:
+    lines += defocused_training_section(report)
   report = _load('defocus_accuracy')
   if report:
     lines += defocus_section(report)
