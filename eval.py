@@ -64,6 +64,8 @@ def score_images(
     results.append(
       {'name': names[i], 'psnr': psnr, 'ssim': ssim, 'seconds': seconds}
     )
+    if jax.process_index() != 0:
+      continue  # Every process renders every image; process 0 writes.
     stem = os.path.splitext(names[i])[0]
     iio.imwrite(os.path.join(out_dir, f'{stem}.png'), image.to8b(rgb))
     depth_vis = vis.colorize_depth(
@@ -159,8 +161,9 @@ def main(argv):
     )
 
   path = os.path.join(eval_dir, 'metrics.json')
-  utils.save_json(path, metrics)
-  print(f'\nwrote {path}')
+  if jax.process_index() == 0:
+    utils.save_json(path, metrics)
+    print(f'\nwrote {path}')
 
 
 if __name__ == '__main__':

@@ -18,6 +18,7 @@ from absl import app
 from absl import flags
 import imageio.v2 as imageio_v2
 import imageio.v3 as iio
+import jax
 import numpy as np
 import tqdm
 
@@ -238,13 +239,19 @@ def write_video(frames, path, fps, quality):
 def render_sequence(renderer, name, poses, apertures, focus_dists):
   """Renders and writes one video with its frames and lens schedule."""
   out_dir = os.path.join(renderer.config.train_dir, 'render', name)
+  # Every process renders every frame (the rays are split over all
+  # devices); process 0 writes.
+  writes = jax.process_index() == 0
   os.makedirs(out_dir, exist_ok=True)
   frames = []
   for i in tqdm.trange(len(poses), desc=name, file=sys.stderr):
     out = renderer.render(poses[i], apertures[i], focus_dists[i])
     frame = image.to8b(np.clip(out['rgb'], 0, 1))
-    iio.imwrite(os.path.join(out_dir, f'frame_{i:04d}.png'), frame)
+    if writes:
+      iio.imwrite(os.path.join(out_dir, f'frame_{i:04d}.png'), frame)
     frames.append(frame)
+  if not writes:
+    return
   schedule = [
     {'frame': i, 'aperture': float(a), 'focus_distance': float(f)}
     for i, (a, f) in enumerate(zip(apertures, focus_dists, strict=True))
