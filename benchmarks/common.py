@@ -16,9 +16,10 @@ sys.path.insert(0, REPO)
 
 def machine() -> str:
   """A short description of this machine for the reports."""
+  devices = jax.devices()
   return (
     f'{platform.machine()}, {os.cpu_count()} cores, '
-    f'{jax.devices()[0].platform}, jax {jax.__version__}'
+    f'{len(devices)} {devices[0].platform} device(s), jax {jax.__version__}'
   )
 
 
