@@ -2,6 +2,7 @@
 
 from collections.abc import Callable
 import functools
+import os
 import sys
 
 from absl import flags
@@ -79,14 +80,36 @@ def setup_config(flag_values) -> configs.Config:
     The Config.
   """
   logging.set_verbosity(logging.WARNING)
-  maybe_initialize_distributed(flag_values)
   configs.parse_gin(
     flag_values.gin_configs,
     flag_values.gin_bindings,
     flag_values.data_dir,
     flag_values.train_dir,
   )
-  return configs.load_config()
+  config = configs.load_config()
+  set_cpu_devices(config)
+  maybe_initialize_distributed(flag_values)
+  return config
+
+
+def cpu_device_count(config: configs.Config) -> int:
+  """How many JAX devices a CPU host is split into (see Config.cpu_devices)."""
+  if config.cpu_devices > 0:
+    return config.cpu_devices
+  if (os.cpu_count() or 1) >= 2 and config.batch_size % 2 == 0:
+    return 2
+  return 1
+
+
+def set_cpu_devices(config: configs.Config):
+  """Splits the CPU into cpu_device_count(config) devices.
+
+  Must run before JAX starts its backends; GPU and TPU devices are
+  unaffected (the mesh uses the default backend's devices).
+  """
+  if 'xla_force_host_platform_device_count' in os.environ.get('XLA_FLAGS', ''):
+    return
+  jax.config.update('jax_num_cpu_devices', cpu_device_count(config))
 
 
 def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:

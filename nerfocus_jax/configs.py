@@ -74,6 +74,11 @@ class Config:
   # each process reads only its devices' images), or 'auto' (sharded when
   # there is more than one process).
   train_data_sharding: str = 'auto'
+  # CPU runs: split the host into this many JAX devices (one XLA CPU device
+  # leaves cores idle on this model's step). 0: 2 where the host has 2+
+  # cores and Config.batch_size is even, else 1. No effect on GPU/TPU, or
+  # where XLA_FLAGS already sets --xla_force_host_platform_device_count.
+  cpu_devices: int = 0
   # Logging, checkpoints, rendering.
   train_dir: str = DEFAULT_TRAIN_DIR
   print_every: int = 100
@@ -132,6 +137,10 @@ def validate_config(config: Config):
     raise ConfigError(
       'Config.blur_anneal_start must be in [0, 1], got '
       f'{config.blur_anneal_start}'
+    )
+  if config.cpu_devices < 0:
+    raise ConfigError(
+      f'Config.cpu_devices must be >= 0, got {config.cpu_devices}'
     )
   if config.train_data_sharding not in ('auto', 'replicated', 'sharded'):
     raise ConfigError(

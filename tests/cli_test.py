@@ -209,3 +209,26 @@ def test_nonfinite_steps_stop_training(tiny_scene, tmp_path):
   assert proc.returncode != 0
   last = proc.stderr.strip().splitlines()[-1]
   assert '3 consecutive non-finite steps, the last at step' in last
+
+
+def test_cpu_host_is_split_into_devices(tiny_scene, tmp_path):
+  env = dict(os.environ, JAX_PLATFORMS='cpu')
+  env.pop('XLA_FLAGS', None)
+  expected = {'0': 2 if (os.cpu_count() or 1) >= 2 else 1, '3': 3}
+  for count, devices in expected.items():
+    proc = subprocess.run(
+      [sys.executable, os.path.join(REPO, 'train.py')]
+      + common(
+        tiny_scene,
+        str(tmp_path / count),
+        'Config.max_steps = 2',
+        'Config.batch_size = 96',
+        f'Config.cpu_devices = {count}',
+      ),
+      capture_output=True,
+      text=True,
+      env=env,
+      timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert f'of 96 rays on {devices} device(s)' in proc.stderr
