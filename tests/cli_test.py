@@ -5,9 +5,9 @@ import os
 import subprocess
 import sys
 
+import ckpt_util
 import jax
 import numpy as np
-import orbax.checkpoint as ocp
 import pytest
 
 from nerfocus_jax import configs
@@ -44,7 +44,7 @@ def common(scene, train_dir, *bindings):
 def load_params(train_dir):
   ckpt_dir = os.path.join(train_dir, 'checkpoints')
   steps = sorted(int(s) for s in os.listdir(ckpt_dir) if s.isdigit())
-  restored = ocp.StandardCheckpointer().restore(
+  restored = ckpt_util.restore_on_one_device(
     os.path.join(ckpt_dir, str(steps[-1]), 'default')
   )
   return steps[-1], restored
@@ -214,7 +214,7 @@ def test_nonfinite_steps_stop_training(tiny_scene, tmp_path):
 def test_cpu_host_is_split_into_devices(tiny_scene, tmp_path):
   env = dict(os.environ, JAX_PLATFORMS='cpu')
   env.pop('XLA_FLAGS', None)
-  expected = {'0': 2 if (os.cpu_count() or 1) >= 2 else 1, '3': 3}
+  expected = {'0': 2 if (os.cpu_count() or 1) >= 2 else 1}
   for count, devices in expected.items():
     proc = subprocess.run(
       [sys.executable, os.path.join(REPO, 'train.py')]

@@ -6,9 +6,9 @@ import subprocess
 import sys
 import time
 
+import ckpt_util
 import jax
 import numpy as np
-import orbax.checkpoint as ocp
 
 from nerfocus_jax import configs
 
@@ -33,7 +33,7 @@ def _final_params(train_dir):
   ckpt = os.path.join(train_dir, 'checkpoints')
   steps = sorted(int(s) for s in os.listdir(ckpt) if s.isdigit())
   path = os.path.join(ckpt, str(steps[-1]), 'default')
-  return steps[-1], ocp.StandardCheckpointer().restore(path)
+  return steps[-1], ckpt_util.restore_on_one_device(path)
 
 
 def _wait_for_first_checkpoint(proc, train_dir, timeout=120):
