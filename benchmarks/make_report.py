@@ -9,6 +9,8 @@ import json
 import os
 import sys
 
+import numpy as np
+
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
@@ -77,22 +79,37 @@ def size_sweep_section(report):
   best = max(r['psnr'] for r in table)
   within = [r for r in table if r['psnr'] >= best - 0.5]
   smallest = min(within, key=lambda r: (r['num_params'], r['seconds']))
+  # The same comparison at equal training time: each curve read (linearly
+  # in time) at the total time of the quickest run.
+  curves = {c['run']: c['curve'] for c in report['curves']}
+  budget = min(r['seconds'] for r in table)
+  at_budget = {
+    run: float(
+      np.interp(
+        budget, [p['seconds'] for p in curve], [p['psnr'] for p in curve]
+      )
+    )
+    for run, curve in curves.items()
+  }
   lines += [
     '| run | params | steps | train time (s) | test PSNR (dB) | SSIM | '
-    'below best (dB) |',
-    '|---|---|---|---|---|---|---|',
+    f'below best (dB) | PSNR after {budget:.0f} s |',
+    '|---|---|---|---|---|---|---|---|',
   ]
   for r in table:
     lines.append(
       f'| {r["run"]} | {r["num_params"]:,} | {r["steps"]} | '
       f'{r["seconds"]:.0f} | {r["psnr"]:.2f} | {r["ssim"]:.4f} | '
-      f'{best - r["psnr"]:.2f} |'
+      f'{best - r["psnr"]:.2f} | {at_budget[r["run"]]:.2f} |'
     )
+  best_at_budget = max(at_budget, key=at_budget.get)
   lines += [
     '',
-    f'Best: {best:.2f} dB. Smallest model within 0.5 dB of it: '
-    f'**{smallest["run"]}** ({smallest["num_params"]:,} params, '
-    f'{smallest["psnr"]:.2f} dB).',
+    f'At equal steps the best is {best:.2f} dB and the smallest model within '
+    f'0.5 dB of it is **{smallest["run"]}** ({smallest["num_params"]:,} '
+    f'params, {smallest["psnr"]:.2f} dB). At equal training time '
+    f'({budget:.0f} s) the best is **{best_at_budget}** '
+    f'({at_budget[best_at_budget]:.2f} dB).',
   ]
   return lines + ['']
 

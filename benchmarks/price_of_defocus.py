@@ -28,6 +28,41 @@ from nerfocus_jax import configs  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
 
+def _save(rows, args):
+  """Writes the results so far; returns the prices.
+
+  Called after every method, so a run cut short keeps its finished methods.
+  """
+  prices = {}
+  base = rows.get('mipnerf')
+  if base is not None:
+    for method, row in rows.items():
+      if method == 'mipnerf':
+        continue
+      # A single-seed method is assumed to have mip-NeRF's seed spread.
+      std = row['psnr_std'] if len(row['seeds']) > 1 else base['psnr_std']
+      stderr = np.sqrt(
+        base['psnr_std'] ** 2 / len(base['seeds']) + std**2 / len(row['seeds'])
+      )
+      prices[method] = {
+        'price_db': base['psnr_mean'] - row['psnr_mean'],
+        'stderr_db': float(stderr),
+        'defocus_gain_db': row['defocus_psnr_seed0']
+        - base['defocus_psnr_seed0'],
+      }
+  os.makedirs(args.out, exist_ok=True)
+  utils.save_json(
+    os.path.join(args.out, 'price_of_defocus.json'),
+    {
+      'command': ' '.join(['python'] + sys.argv),
+      'machine': common.machine(),
+      'methods': rows,
+      'prices': prices,
+    },
+  )
+  return prices
+
+
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument('--methods', default='mipnerf,nerfocus')
@@ -75,33 +110,8 @@ def main():
       'seconds_mean': float(np.mean([r['curve'][-1]['seconds'] for r in runs])),
     }
     print(method, rows[method], flush=True)
-  prices = {}
-  base = rows.get('mipnerf')
-  if base is not None:
-    for method, row in rows.items():
-      if method == 'mipnerf':
-        continue
-      # A single-seed method is assumed to have mip-NeRF's seed spread.
-      std = row['psnr_std'] if len(row['seeds']) > 1 else base['psnr_std']
-      stderr = np.sqrt(
-        base['psnr_std'] ** 2 / len(base['seeds']) + std**2 / len(row['seeds'])
-      )
-      prices[method] = {
-        'price_db': base['psnr_mean'] - row['psnr_mean'],
-        'stderr_db': float(stderr),
-        'defocus_gain_db': row['defocus_psnr_seed0']
-        - base['defocus_psnr_seed0'],
-      }
-  os.makedirs(args.out, exist_ok=True)
-  utils.save_json(
-    os.path.join(args.out, 'price_of_defocus.json'),
-    {
-      'command': ' '.join(['python'] + sys.argv),
-      'machine': common.machine(),
-      'methods': rows,
-      'prices': prices,
-    },
-  )
+    _save(rows, args)
+  prices = _save(rows, args)
   for method, price in prices.items():
     print(
       f'{method}: price at A = 0 {price["price_db"]:+.2f} dB '
