@@ -50,9 +50,12 @@ def plot(results, work_dir, out_dir):
   gt = iio.imread(os.path.join(DEFOCUSED_DIR, 'train', 'r_0.png'))
   panels = [('a defocused training photo', gt)]
   for r in results:
-    path = os.path.join(work_dir, r['run'], 'eval', 'r_0.png')
+    path = os.path.join(
+      work_dir, r['run'], 'eval', f'step_{r["steps"]}', 'r_0.png'
+    )
     if os.path.isfile(path):
-      panels.append((f'{r["run"]}: {r["psnr"]:.2f} dB', iio.imread(path)))
+      label = f'{r["run"]} (test mean {r["psnr"]:.2f} dB)'
+      panels.append((label, iio.imread(path)))
   truth = os.path.join(configs.DEMO_DATA_DIR, 'test', 'r_0.png')
   panels.append(('all-in-focus ground truth', iio.imread(truth)))
   fig, axes = plt.subplots(1, len(panels), figsize=(2.4 * len(panels), 2.8))
@@ -72,7 +75,16 @@ def main():
   parser.add_argument('--base_gin', default='gin_configs/demo.gin')
   parser.add_argument('--work_dir', default='/tmp/nerfocus_defocused')
   parser.add_argument('--out', default=common.RESULTS)
+  parser.add_argument(
+    '--plot_only',
+    action='store_true',
+    help='Redraw the figure from the results JSON and --work_dir renders.',
+  )
   args = parser.parse_args()
+  if args.plot_only:
+    report = utils.load_json(os.path.join(args.out, 'defocused_training.json'))
+    plot(report['results'], args.work_dir, args.out)
+    return
   os.makedirs(args.work_dir, exist_ok=True)
   results = []
   for name in args.runs.split(','):
