@@ -137,7 +137,7 @@ def main(argv):
     data = parallel.replicate(
       mesh, train_utils.make_train_data(dataset, config)
     )
-  num_pixels = data.rays.origins.shape[0]
+
   writer = (
     tensorboardX.SummaryWriter(config.train_dir) if is_main else _NullWriter()
   )
@@ -177,6 +177,7 @@ def main(argv):
       )
     else:
       host_rng = np.random.default_rng([config.seed, step])
+      num_pixels = data.rays.origins.shape[0]
       indices = host_rng.integers(0, num_pixels, config.batch_size, np.int32)
       # Every process draws the same global batch and keeps its own slice.
       indices = parallel.shard_batch(mesh, indices)

@@ -39,6 +39,14 @@ class TrainData:
   kernel_logits: jax.Array
 
 
+def probs_to_logits(probs: Any, xp: Any = np) -> Any:
+  """[K] kernel probabilities -> logits (xp: numpy or jax.numpy).
+
+  Zero probabilities get a very negative finite logit: never drawn, no NaN.
+  """
+  return xp.where(probs > 0, xp.log(xp.maximum(probs, 1e-30)), -1e30)
+
+
 def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
   """Flattens a training Dataset into TrainData (host arrays).
 
@@ -53,9 +61,7 @@ def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
   rays = jax.tree.map(lambda x: x.reshape(-1, x.shape[-1]), dataset.rays)
   k = dataset.blurred_images.shape[0]
   images = dataset.blurred_images.reshape(k, -1, 3)
-  probs = np.asarray(config.blur_kernel_probs, np.float64)
-  # Zero-probability kernels get a very negative (finite) logit.
-  logits = np.where(probs > 0, np.log(np.maximum(probs, 1e-30)), -1e30)
+  logits = probs_to_logits(np.asarray(config.blur_kernel_probs, np.float64))
   scales = np.asarray(
     lens.radius_scale_from_kernel_variance(dataset.kernel_variances)
   )
@@ -191,7 +197,7 @@ def kernel_logits_at(
   begin = config.blur_anneal_start * config.max_steps
   frac = (step - begin) / max(config.max_steps - begin, 1.0)
   probs = start + (final - start) * jnp.clip(frac, 0.0, 1.0)
-  return jnp.where(probs > 0, jnp.log(jnp.maximum(probs, 1e-30)), -1e30)
+  return probs_to_logits(probs, jnp)
 
 
 def lossfun_mse(rgb: jax.Array, target: jax.Array) -> jax.Array:
