@@ -51,6 +51,10 @@ class Config:
   focal_length: Optional[float] = None
   # Train through each training image's recorded lens (False: as pinholes).
   use_image_lens: bool = True
+  # Render each training ray as this many sub-aperture rays and average them
+  # (lens.split_aperture): costs that many times the rays per step; 1 is the
+  # plain composite cone. Metric rays only (not with use_ndc).
+  train_subapertures: int = 1
   # Optimisation.
   seed: int = 0
   batch_size: int = 4096
@@ -69,6 +73,10 @@ class Config:
   adam_beta2: float = 0.999
   adam_eps: float = 1e-6
   max_nonfinite_steps: int = 20  # Stop after this many bad steps in a row.
+  # Start a new run from the parameters of this run directory's latest
+  # checkpoint (fresh optimiser and step), e.g. NeRFocus from a trained NeRF;
+  # the model sizes must match. '': a random initialisation.
+  init_from: str = ''
   # Training pixels on the devices: 'replicated' (a full copy on each),
   # 'sharded' (each device holds the images i with i % devices == its index;
   # each process reads only its devices' images), or 'auto' (sharded when
@@ -160,6 +168,7 @@ def validate_config(config: Config):
     'render_chunk_size',
     'max_nonfinite_steps',
     'keep_checkpoints',
+    'train_subapertures',
   )
   for name in positive_ints:
     if getattr(config, name) < 1:
@@ -170,6 +179,11 @@ def validate_config(config: Config):
     raise ConfigError(
       f'Config.near and Config.far must satisfy 0 <= near < far, got '
       f'near={config.near}, far={config.far}'
+    )
+  if config.train_subapertures > 1 and config.use_ndc:
+    raise ConfigError(
+      'Config.train_subapertures > 1 needs metric rays: it is not supported '
+      'with Config.use_ndc'
     )
   if config.focal_length is not None and config.focal_length <= 0:
     raise ConfigError(

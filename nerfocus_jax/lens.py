@@ -170,3 +170,77 @@ def radius_scale_from_kernel_variance(kernel_variance: Array) -> Array:
     [...] the factor on the base radii.
   """
   return jnp.sqrt(1 + 12 * jnp.asarray(kernel_variance))
+
+
+def split_aperture(
+  rng: Optional[jax.Array],
+  origins: Array,
+  directions: Array,
+  aperture: Array,
+  focus_dist: Array,
+  num_sub: int,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """Splits each ray's aperture into num_sub sub-apertures.
+
+  Training from defocused photos: a pixel's colour is the average over the
+  aperture of the sharp scene, but one composite cone lets the MLP explain a
+  wide frustum by any colour. Averaging num_sub sub-cones, each from one
+  part of the aperture through the pixel's focal point, ties the wide beam to
+  narrower ones (num_sub -> inf: brute-force aperture sampling, 1: the plain
+  composite cone).
+
+  The sub-apertures are disks of diameter A / sqrt(num_sub) (each 1 / num_sub
+  of the aperture's area) centred on a ring of radius
+  rho = (A / 2) sqrt((1 - 1 / num_sub) / 2) at equal angles, the ring turned
+  by a random angle per ray. The ring radius matches second moments: the
+  mixture's per-axis lateral variance, rho^2 / 2 + (A / 2)^2 / (4 num_sub),
+  equals the whole disk's (A / 2)^2 / 4 (law of total variance), and the
+  centres average to the chief ray (num_sub >= 3 is isotropic per ray; two
+  sub-apertures lie on a line, isotropic only over the random turn).
+  Offsets lie in the plane normal to the ray, the same approximation as the
+  composite cone itself (a beam circular about its chief ray); every sub-ray
+  meets the chief ray at t = l.
+
+  Args:
+    rng: a PRNG key for the ring's rotation, or None (no rotation).
+    origins: [..., 3] chief-ray origins, world units.
+    directions: [..., 3] unnormalised directions (t is depth).
+    aperture: [..., 1] aperture diameter A, world units.
+    focus_dist: [..., 1] focus distance l, world units.
+    num_sub: number of sub-apertures (>= 1), static.
+
+  Returns:
+    origins: [..., num_sub, 3] sub-ray origins on the lens.
+    directions: [..., num_sub, 3] sub-ray directions, through o + l d at t = l.
+    aperture: [..., num_sub, 1] sub-aperture diameters A / sqrt(num_sub).
+  """
+  if num_sub < 1:
+    raise ValueError(f'num_sub must be >= 1, got {num_sub}')
+  origins = jnp.asarray(origins)
+  directions = jnp.asarray(directions)
+  aperture = jnp.asarray(aperture)
+  focus_dist = jnp.maximum(jnp.asarray(focus_dist), _MIN_FOCUS_DIST)
+  # An orthonormal basis (u, v) of the plane normal to the ray: cross with
+  # the coordinate axis least aligned with it, so the cross is never small.
+  unit = directions / jnp.linalg.norm(directions, axis=-1, keepdims=True)
+  helper = jnp.eye(3, dtype=unit.dtype)[jnp.argmin(jnp.abs(unit), axis=-1)]
+  u = jnp.cross(unit, helper)
+  u = u / jnp.linalg.norm(u, axis=-1, keepdims=True)
+  v = jnp.cross(unit, u)
+  if rng is None:
+    turn = jnp.zeros(aperture.shape, aperture.dtype)
+  else:
+    turn = jax.random.uniform(rng, aperture.shape, aperture.dtype, 0, 2 * np.pi)
+  angles = turn + 2 * np.pi * jnp.arange(num_sub) / num_sub  # [..., num_sub]
+  ring = aperture / 2 * np.sqrt((1 - 1 / num_sub) / 2)  # [..., 1]
+  offsets = ring[..., None] * (
+    jnp.cos(angles)[..., None] * u[..., None, :]
+    + jnp.sin(angles)[..., None] * v[..., None, :]
+  )
+  sub_origins = origins[..., None, :] + offsets
+  sub_directions = directions[..., None, :] - offsets / focus_dist[..., None]
+  sub_aperture = jnp.broadcast_to(
+    (aperture / np.sqrt(num_sub))[..., None, :],
+    (*aperture.shape[:-1], num_sub, 1),
+  )
+  return sub_origins, sub_directions, sub_aperture

@@ -200,6 +200,37 @@ def kernel_logits_at(
   return probs_to_logits(probs, jnp)
 
 
+def split_rays_aperture(
+  rng: Optional[jax.Array], rays: utils.Rays, num_sub: int
+) -> utils.Rays:
+  """Each ray as num_sub sub-aperture rays (lens.split_aperture).
+
+  Args:
+    rng: a PRNG key for the sub-apertures' rotation, or None.
+    rays: a Rays with batch shape [...] (metric, not NDC).
+    num_sub: sub-apertures per ray, static.
+
+  Returns:
+    a Rays with batch shape [..., num_sub]; fields other than the origins,
+    directions, view directions and aperture are repeated.
+  """
+  origins, directions, aperture = lens.split_aperture(
+    rng, rays.origins, rays.directions, rays.aperture, rays.focus_dist, num_sub
+  )
+
+  def repeat(x):
+    return jnp.broadcast_to(
+      x[..., None, :], (*x.shape[:-1], num_sub, x.shape[-1])
+    )
+
+  return jax.tree.map(repeat, rays).replace(
+    origins=origins,
+    directions=directions,
+    viewdirs=directions / jnp.linalg.norm(directions, axis=-1, keepdims=True),
+    aperture=aperture,
+  )
+
+
 def lossfun_mse(rgb: jax.Array, target: jax.Array) -> jax.Array:
   """Mean squared error over rays and channels."""
   return jnp.mean((rgb - target) ** 2)
@@ -279,7 +310,9 @@ def create_train_step(
 
   Each call draws one blur kernel for the whole batch from the configured
   probabilities with the step's key, gathers the batch's target colours from
-  that kernel's images and widens the cones by its radius scale. The kernel
+  that kernel's images and widens the cones by its radius scale. With
+  config.train_subapertures > 1 each ray is rendered as that many
+  sub-aperture rays (split_rays_aperture) whose colours are averaged. The kernel
   is an array index, so one compiled step serves every kernel. A step whose
   loss or gradients are not finite leaves the parameters and the optimiser
   state unchanged (stats['finite'] is 0 then).
@@ -307,15 +340,23 @@ def create_train_step(
     return rays, data.images[kernel, indices]
 
   def train_step(rng, state, data, indices):
-    rng, kernel_key, render_key = jax.random.split(rng, 3)
+    rng, kernel_key, split_key, render_key = jax.random.split(rng, 4)
     logits = kernel_logits_at(state.step, config, data.kernel_logits)
     kernel = jax.random.categorical(kernel_key, logits)
     rays, target = gather(data, kernel, indices)
     radius_scale = data.radius_scales[kernel]
+    num_sub = config.train_subapertures
+    if num_sub > 1:
+      rays = split_rays_aperture(split_key, rays, num_sub)
 
     def loss_fn(params):
       outputs = model.apply({'params': params}, render_key, rays, radius_scale)
-      losses = [lossfun_mse(out['rgb'], target) for out in outputs]
+      if num_sub > 1:
+        # A pixel's colour is the mean over its sub-apertures.
+        rgbs = [out['rgb'].mean(axis=-2) for out in outputs]
+      else:
+        rgbs = [out['rgb'] for out in outputs]
+      losses = [lossfun_mse(rgb, target) for rgb in rgbs]
       loss = losses[-1] + config.coarse_loss_mult * sum(losses[:-1])
       return loss, losses
 

@@ -51,6 +51,8 @@ def test_defaults_use_demo():
     ('Config.blur_kernel_probs_final = (0.6, 0.6)', 'final must sum to 1'),
     ('Config.blur_anneal_start = 1.5', 'blur_anneal_start'),
     ('Config.train_data_sharding = "some"', 'train_data_sharding'),
+    ('Config.train_subapertures = 0', 'train_subapertures'),
+    ('Config.train_subapertures = 4\nConfig.use_ndc = True', 'metric rays'),
   ],
 )
 def test_bad_values_are_named(binding, message):

@@ -109,3 +109,104 @@ def test_gradients_finite_at_focus():
   assert all(np.isfinite(g) for g in grads)
   grads = jax.grad(fn, argnums=(0, 1, 2))(3.0, 0.0, 1e-9)
   assert all(np.isfinite(g) for g in grads)
+
+
+def _ray_batch(n, seed=0):
+  rng = np.random.default_rng(seed)
+  origins = rng.normal(size=(n, 3)).astype(np.float32)
+  directions = rng.normal(size=(n, 3)).astype(np.float32)
+  aperture = rng.uniform(0.05, 2.0, (n, 1)).astype(np.float32)
+  focus = rng.uniform(0.5, 8.0, (n, 1)).astype(np.float32)
+  return origins, directions, aperture, focus
+
+
+def test_split_aperture_one_is_the_chief_ray():
+  o, d, a, f = _ray_batch(16)
+  so, sd, sa = lens.split_aperture(jax.random.PRNGKey(0), o, d, a, f, 1)
+  np.testing.assert_allclose(so[:, 0], o, atol=1e-6)
+  np.testing.assert_allclose(sd[:, 0], d, atol=1e-6)
+  np.testing.assert_allclose(sa[:, 0], a)
+
+
+@pytest.mark.parametrize('num_sub', [2, 3, 4, 8])
+def test_split_aperture_sub_rays_meet_at_the_focal_point(num_sub):
+  o, d, a, f = _ray_batch(32)
+  so, sd, sa = lens.split_aperture(jax.random.PRNGKey(1), o, d, a, f, num_sub)
+  assert so.shape == (32, num_sub, 3) and sa.shape == (32, num_sub, 1)
+  focal_point = o + f * d
+  np.testing.assert_allclose(
+    so + f[:, None] * sd,
+    np.broadcast_to(focal_point[:, None], so.shape),
+    atol=2e-5,
+  )
+  # Offsets lie in the plane normal to the ray, and centre on it.
+  offsets = np.asarray(so) - o[:, None]
+  np.testing.assert_allclose(np.einsum('nkc,nc->nk', offsets, d), 0, atol=2e-5)
+  np.testing.assert_allclose(offsets.mean(axis=1), 0, atol=2e-5)
+  np.testing.assert_allclose(
+    sa, np.broadcast_to(a[:, None] / np.sqrt(num_sub), sa.shape), rtol=1e-6
+  )
+
+
+@pytest.mark.parametrize('num_sub', [2, 4, 7])
+def test_split_aperture_mixture_has_the_disk_second_moment(num_sub):
+  """Monte Carlo: points uniform in the sub-disks spread like the whole disk.
+
+  The union of the sub-apertures (each a disk of the returned diameter around
+  its sub-ray's origin) must have the lateral covariance of the aperture
+  disk, (A / 2)^2 / 4 per axis, which is what the composite cone models.
+  """
+  origin = np.zeros((1, 3), np.float32)
+  direction = np.array([[0.3, -0.2, -1.0]], np.float32)
+  aperture, focus = np.array([[1.6]], np.float32), np.array([[3.0]], np.float32)
+  so, _, sa = lens.split_aperture(
+    jax.random.PRNGKey(2), origin, direction, aperture, focus, num_sub
+  )
+  unit = direction[0] / np.linalg.norm(direction[0])
+  u = np.cross(unit, [1.0, 0.0, 0.0])
+  u /= np.linalg.norm(u)
+  v = np.cross(unit, u)
+  rng = np.random.default_rng(3)
+  n = 200_000
+  radius = np.sqrt(rng.uniform(size=(num_sub, n))) * float(sa[0, 0, 0]) / 2
+  angle = rng.uniform(0, 2 * np.pi, (num_sub, n))
+  local = np.stack([radius * np.cos(angle), radius * np.sin(angle)], -1)
+  centres = np.stack([np.asarray(so[0]) @ u, np.asarray(so[0]) @ v], -1)
+  points = (centres[:, None] + local).reshape(-1, 2)
+  expected = (float(aperture[0, 0]) / 2) ** 2 / 4
+  cov = np.cov(points.T)
+  np.testing.assert_allclose(np.trace(cov) / 2, expected, rtol=0.02)
+  if num_sub >= 3:
+    # Two sub-apertures lie on a line: isotropic only over the random turn.
+    np.testing.assert_allclose(cov, expected * np.eye(2), atol=0.02 * expected)
+  np.testing.assert_allclose(points.mean(axis=0), 0, atol=0.01)
+
+
+def test_split_aperture_finite_at_edge_cases():
+  """A = 0, a huge aperture, focus at the camera, axis-aligned rays."""
+  o = np.zeros((4, 3), np.float32)
+  d = np.array(
+    [[0, 0, -1], [1, 0, 0], [0.3, 0.1, -1], [1e-8, 1, 1e-8]], np.float32
+  )
+  a = np.array([[0.0], [1e3], [0.5], [0.5]], np.float32)
+  f = np.array([[2.0], [3.0], [0.0], [1e4]], np.float32)
+
+  def total(a, f):
+    so, sd, sa = lens.split_aperture(jax.random.PRNGKey(0), o, d, a, f, 4)
+    return jnp.sum(so) + jnp.sum(sd) + jnp.sum(sa)
+
+  value, grads = jax.value_and_grad(total, argnums=(0, 1))(a, f)
+  assert np.isfinite(float(value))
+  for g in grads:
+    assert np.all(np.isfinite(g))
+  so, sd, _ = lens.split_aperture(None, o, d, a, f, 4)
+  np.testing.assert_allclose(
+    so[0], 0, atol=0
+  )  # A = 0: every sub-ray is the ray
+  np.testing.assert_allclose(sd[0], np.broadcast_to(d[0], (4, 3)), atol=0)
+
+
+def test_split_aperture_rejects_zero():
+  o, d, a, f = _ray_batch(2)
+  with pytest.raises(ValueError, match='num_sub'):
+    lens.split_aperture(None, o, d, a, f, 0)

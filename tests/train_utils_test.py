@@ -131,3 +131,34 @@ def test_render_image_chunks_match_one_call(debug_config):
   assert chunked['rgb'].shape == (16, 16, 3)
   np.testing.assert_allclose(chunked['rgb'], whole['rgb'], atol=1e-5)
   assert np.all(np.isfinite(chunked['depth']))
+
+
+def test_split_pinhole_rays_render_like_the_ray(debug_config):
+  """Sub-apertures of a pinhole are the ray itself: same colour on average."""
+  config = debug_config()
+  dataset, model, state, _, _ = _setup(config)
+  rays = jax.tree.map(lambda x: x[0, :2, :3].reshape(6, -1), dataset.rays)
+  rays = rays.replace(aperture=jnp.zeros_like(rays.aperture))
+  split = train_utils.split_rays_aperture(jax.random.PRNGKey(0), rays, 3)
+  assert split.origins.shape == (6, 3, 3) and split.near.shape == (6, 3, 1)
+  params = {'params': state.params}
+  one = model.apply(params, None, rays, jnp.ones(()))[-1]['rgb']
+  many = model.apply(params, None, split, jnp.ones(()))[-1]['rgb']
+  np.testing.assert_allclose(many.mean(axis=-2), one, atol=1e-5)
+
+
+def test_step_with_subapertures_trains(debug_config):
+  config = debug_config(
+    'Config.train_subapertures = 2', 'Config.use_image_lens = True'
+  )
+  _, _, state, train_step, data = _setup(config)
+  data = data.replace(
+    rays=data.rays.replace(aperture=jnp.full_like(data.rays.aperture, 0.2))
+  )
+  rng = jax.random.PRNGKey(1)
+  for i in range(2):
+    state, stats, rng = train_step(
+      rng, state, data, _indices(i, data, config.batch_size)
+    )
+    assert int(stats['finite']) == 1
+  assert int(state.step) == 2
