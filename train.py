@@ -125,6 +125,13 @@ def main(argv):
   start_step = 0 if restored_step is None else int(state.step)
   if restored_step is not None:
     print(f'resuming from step {start_step}', file=sys.stderr)
+  elif config.init_from:
+    params, from_step = checkpoints.restore_params(config.init_from, state)
+    state = state.replace(params=params)
+    print(
+      f'initialised parameters from {config.init_from} (step {from_step})',
+      file=sys.stderr,
+    )
 
   train_step = train_utils.create_train_step(
     model, config, lr_fn, mesh if sharded else None

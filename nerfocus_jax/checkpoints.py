@@ -131,3 +131,29 @@ def restore_latest(
       f'{mgr.directory}: checkpoint {step} does not match this model ({first})'
     ) from e
   return restored, step
+
+
+def restore_params(train_dir: str, state: Any) -> tuple[Any, int]:
+  """The parameters of train_dir's latest checkpoint, to start a new run.
+
+  Args:
+    train_dir: a run directory with checkpoints.
+    state: a template TrainState of this run (same model, same optimiser
+      chain); only its parameters are replaced by the caller.
+
+  Returns:
+    The checkpoint's parameters (with state.params' structure) and its step.
+
+  Raises:
+    CheckpointError: there is no checkpoint, or it does not match.
+  """
+  if not os.path.isdir(os.path.join(train_dir, CHECKPOINT_SUBDIR)):
+    raise CheckpointError(f'{train_dir}: no checkpoint to initialise from')
+  mgr = manager(train_dir)
+  try:
+    restored, step = restore_latest(mgr, state)
+  finally:
+    mgr.close()
+  if step is None:
+    raise CheckpointError(f'{train_dir}: no checkpoint to initialise from')
+  return restored.params, step

@@ -193,6 +193,48 @@ def test_user_errors_are_one_line(trained, tool, extra, message):
   assert message in lines[-1], proc.stderr
 
 
+def test_init_from_starts_at_another_runs_parameters(trained, tmp_path):
+  scene, straight, _ = trained
+  proc = run_tool(
+    'train.py',
+    *common(
+      scene,
+      str(tmp_path / 'warm'),
+      'Config.max_steps = 1',
+      f'Config.init_from = {straight!r}',
+      'Config.blur_kernel_probs = (1.0, 0.0)',
+    ),
+  )
+  assert f'initialised parameters from {straight} (step 20)' in proc.stderr
+  step, warm = load_params(str(tmp_path / 'warm'))
+  _, source = load_params(straight)
+  assert step == 1
+  # One Adam step (lr 5e-3) from the source, not a random initialisation.
+  for a, b in zip(
+    jax.tree.leaves(warm['params']),
+    jax.tree.leaves(source['params']),
+    strict=True,
+  ):
+    np.testing.assert_allclose(a, b, atol=2e-2)
+
+
+def test_init_from_without_a_checkpoint_is_one_line(trained, tmp_path):
+  scene, _, _ = trained
+  proc = run_tool(
+    'train.py',
+    *common(
+      scene,
+      str(tmp_path / 'warm'),
+      f'Config.init_from = {str(tmp_path / "none")!r}',
+    ),
+    check=False,
+  )
+  assert proc.returncode != 0
+  assert (
+    'no checkpoint to initialise from' in proc.stderr.strip().splitlines()[-1]
+  )
+
+
 def test_nonfinite_steps_stop_training(tiny_scene, tmp_path):
   """A divergent run (lr 1e30) stops after N bad steps, naming the step."""
   proc = run_tool(
