@@ -7,6 +7,10 @@ Three runs of the same config (default: gin_configs/demo.gin) and seed:
 * ``lens_aware``: the defocused training photos (every view through its own
   recorded thin lens, data/demo_blender_defocused), each ray cast as the
   composite cone of its image's lens;
+* ``lens_aware_sub4``: the same, each training pixel rendered as 4
+  sub-aperture rays whose colours are averaged (Config.train_subapertures,
+  lens.split_aperture), at a quarter of the pixels per step (64), so the
+  rays per step and the cost stay those of the other runs;
 * ``pinhole``: the same photos trained as pinholes
   (Config.use_image_lens = False), so the blur is baked into the scene;
 * ``all_in_focus``: the all-in-focus photos of the same scene
@@ -35,6 +39,10 @@ from nerfocus_jax import utils  # noqa: E402
 DEFOCUSED_DIR = os.path.join(configs.REPO_DIR, 'data', 'demo_blender_defocused')
 RUNS = {
   'lens_aware': (DEFOCUSED_DIR, []),
+  'lens_aware_sub4': (
+    DEFOCUSED_DIR,
+    ['Config.train_subapertures = 4', 'Config.batch_size = 64'],
+  ),
   'pinhole': (DEFOCUSED_DIR, ['Config.use_image_lens = False']),
   'all_in_focus': (configs.DEMO_DATA_DIR, []),
 }

@@ -25,11 +25,13 @@ def _load(name):
 
 
 def _header(report):
-  return [
-    f'Command: `{report["command"]}`  ',
-    f'Machine: {report["machine"]}',
-    '',
-  ]
+  commands = report.get('commands') or [report['command']]
+  label = 'Command' if len(commands) == 1 else 'Commands (in order)'
+  return (
+    [f'{label}:', '']
+    + [f'    {c}' for c in commands]
+    + ['', f'Machine: {report["machine"]}', '']
+  )
 
 
 def step_speed_section(report):
@@ -256,9 +258,11 @@ def stability_section(report):
     lines += [
       '',
       'Aliasing: test PSNR at 1/f resolution against '
-      'box-downsampled ground truth.',
+      'box-downsampled ground truth (4 test views). pe: NeRF, ipe: mip-NeRF, '
+      'nerfocus: P-training from scratch, nerfocus_from_pe: P-training '
+      'started from the pe run (Config.init_from), steps in the command.',
       '',
-      '| encoding | '
+      '| model | '
       + ' | '.join(f'1/{f}' for f in report['aliasing']['ipe'])
       + ' |',
       '|---|' + '---|' * len(report['aliasing']['ipe']),

@@ -13,8 +13,12 @@
 3. Aliasing (--pe_dir, --ipe_dir): test views rendered at 1/2 and 1/4 of the
    training resolution (wider pixel cones) against box-downsampled ground
    truth, for a plain-PE (NeRF) and an IPE model: PE cannot widen its
-   samples and aliases.
-Writes benchmarks/results/stability.json and stability_*.png.
+   samples and aliases. Optionally also (--nerfocus_dir) NeRFocus trained
+   from scratch and (--pe_start_dir) NeRFocus trained from the PE model's
+   parameters (Config.init_from): does training from a NeRF start inherit
+   its aliasing?
+Updates benchmarks/results/stability.json (sections not rerun are kept) and
+writes stability_*.png.
 """
 
 import argparse
@@ -228,13 +232,21 @@ def main():
   parser.add_argument('--train_dir', default=None)
   parser.add_argument('--pe_dir', default=None)
   parser.add_argument('--ipe_dir', default=None)
+  parser.add_argument('--nerfocus_dir', default=None)
+  parser.add_argument('--pe_start_dir', default=None)
   parser.add_argument('--out', default=common.RESULTS)
   args = parser.parse_args()
-  report = {
-    'command': ' '.join(['python'] + sys.argv),
-    'machine': common.machine(),
-    'closed_form': closed_form_errors(),
-  }
+  path = os.path.join(args.out, 'stability.json')
+  report = utils.load_json(path) if os.path.isfile(path) else {}
+  commands = report.get('commands', [])
+  if 'command' in report:
+    commands.append(report.pop('command'))
+  command = ' '.join(['python'] + sys.argv)
+  report.update(
+    commands=[c for c in commands if c != command] + [command],
+    machine=common.machine(),
+    closed_form=closed_form_errors(),
+  )
   if args.train_dir:
     configs.parse_gin([args.gin_configs], [], args.data_dir, args.train_dir)
     config = configs.load_config()
@@ -255,8 +267,17 @@ def main():
     )
     config = configs.load_config()
     report['aliasing']['pe'] = aliasing(config, args.pe_dir)
+  nerfocus_runs = {
+    'nerfocus': args.nerfocus_dir,
+    'nerfocus_from_pe': args.pe_start_dir,
+  }
+  for name, train_dir in nerfocus_runs.items():
+    if train_dir:
+      configs.parse_gin([args.gin_configs], [], args.data_dir, train_dir)
+      config = configs.load_config()
+      report.setdefault('aliasing', {})[name] = aliasing(config, train_dir)
   os.makedirs(args.out, exist_ok=True)
-  utils.save_json(os.path.join(args.out, 'stability.json'), report)
+  utils.save_json(path, report)
   plot(report, args.out)
   for row in report['closed_form']:
     print(row)
