@@ -312,10 +312,10 @@ def create_train_step(
   probabilities with the step's key, gathers the batch's target colours from
   that kernel's images and widens the cones by its radius scale. With
   config.train_subapertures > 1 each ray is rendered as that many
-  sub-aperture rays (split_rays_aperture) whose colours are averaged. The kernel
-  is an array index, so one compiled step serves every kernel. A step whose
-  loss or gradients are not finite leaves the parameters and the optimiser
-  state unchanged (stats['finite'] is 0 then).
+  sub-aperture rays (split_rays_aperture) whose colours are averaged. The
+  kernel is an array index, so one compiled step serves every kernel. A step
+  whose loss or gradients are not finite leaves the parameters and the
+  optimiser state unchanged (stats['finite'] is 0 then).
 
   Args:
     model: the Model.
@@ -340,13 +340,15 @@ def create_train_step(
     return rays, data.images[kernel, indices]
 
   def train_step(rng, state, data, indices):
-    rng, kernel_key, split_key, render_key = jax.random.split(rng, 4)
+    rng, kernel_key, render_key = jax.random.split(rng, 3)
     logits = kernel_logits_at(state.step, config, data.kernel_logits)
     kernel = jax.random.categorical(kernel_key, logits)
     rays, target = gather(data, kernel, indices)
     radius_scale = data.radius_scales[kernel]
     num_sub = config.train_subapertures
     if num_sub > 1:
+      # Split off the render key: runs without sub-apertures keep their draws.
+      render_key, split_key = jax.random.split(render_key)
       rays = split_rays_aperture(split_key, rays, num_sub)
 
     def loss_fn(params):
