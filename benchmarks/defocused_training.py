@@ -9,8 +9,10 @@ Three runs of the same config (default: gin_configs/demo.gin) and seed:
   composite cone of its image's lens;
 * ``lens_aware_sub4``: the same, each training pixel rendered as 4
   sub-aperture rays whose colours are averaged (Config.train_subapertures,
-  lens.split_aperture), at a quarter of the pixels per step (64), so the
-  rays per step and the cost stay those of the other runs;
+  lens.split_aperture): 4x the rays and the time per step;
+  ``lens_aware_sub4_b64`` does it at a quarter of the pixels per step (64),
+  the rays per step of the other runs, and ``lens_aware_b64`` is its
+  control (64 pixels, one cone each);
 * ``pinhole``: the same photos trained as pinholes
   (Config.use_image_lens = False), so the blur is baked into the scene;
 * ``all_in_focus``: the all-in-focus photos of the same scene
@@ -39,10 +41,12 @@ from nerfocus_jax import utils  # noqa: E402
 DEFOCUSED_DIR = os.path.join(configs.REPO_DIR, 'data', 'demo_blender_defocused')
 RUNS = {
   'lens_aware': (DEFOCUSED_DIR, []),
-  'lens_aware_sub4': (
+  'lens_aware_sub4': (DEFOCUSED_DIR, ['Config.train_subapertures = 4']),
+  'lens_aware_sub4_b64': (
     DEFOCUSED_DIR,
     ['Config.train_subapertures = 4', 'Config.batch_size = 64'],
   ),
+  'lens_aware_b64': (DEFOCUSED_DIR, ['Config.batch_size = 64']),
   'pinhole': (DEFOCUSED_DIR, ['Config.use_image_lens = False']),
   'all_in_focus': (configs.DEMO_DATA_DIR, []),
 }
@@ -111,15 +115,22 @@ def main():
       log=os.path.join(args.work_dir, name + '.log'),
       resume=True,
     )
-    # Both scenes share the test split and its defocus ground truth.
-    metrics = common.run_eval(
-      [args.base_gin], bindings, DEFOCUSED_DIR, train_dir, defocus=True
-    )
+    # Both scenes share the test split and its defocus ground truth. An
+    # evaluation of this very checkpoint is reused.
+    metrics_path = os.path.join(train_dir, 'eval', 'metrics.json')
+    metrics = None
+    if os.path.isfile(metrics_path):
+      metrics = utils.load_json(metrics_path)
+    if not metrics or metrics['step'] != args.steps or 'defocus' not in metrics:
+      metrics = common.run_eval(
+        [args.base_gin], bindings, DEFOCUSED_DIR, train_dir, defocus=True
+      )
     timing = utils.load_json(os.path.join(train_dir, 'timing.json'))
     results.append(
       {
         'run': name,
         'data_dir': os.path.relpath(data_dir, configs.REPO_DIR),
+        'settings': extra,
         'psnr': metrics['psnr'],
         'ssim': metrics['ssim'],
         'defocus_psnr': metrics['defocus']['psnr'],

@@ -156,13 +156,14 @@ def defocused_training_section(report):
     '',
     '![defocused training](benchmarks/results/defocused_training.png)',
     '',
-    '| run | training photos | params | steps | train time (s) | '
+    '| run | training photos | settings | params | steps | train time (s) | '
     'test PSNR at A = 0 | SSIM | defocus PSNR | defocus SSIM |',
-    '|---|---|---|---|---|---|---|---|---|',
+    '|---|---|---|---|---|---|---|---|---|---|',
   ]
   for r in report['results']:
+    settings = '; '.join(r.get('settings', [])) or '-'
     lines.append(
-      f'| {r["run"]} | {r["data_dir"]} | {r["num_params"]:,} | '
+      f'| {r["run"]} | {r["data_dir"]} | {settings} | {r["num_params"]:,} | '
       f'{r["steps"]} | {r["seconds"]:.0f} | {r["psnr"]:.2f} | '
       f'{r["ssim"]:.4f} | {r["defocus_psnr"]:.2f} | '
       f'{r["defocus_ssim"]:.4f} |'
