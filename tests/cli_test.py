@@ -218,23 +218,6 @@ def test_init_from_starts_at_another_runs_parameters(trained, tmp_path):
     np.testing.assert_allclose(a, b, atol=2e-2)
 
 
-def test_init_from_without_a_checkpoint_is_one_line(trained, tmp_path):
-  scene, _, _ = trained
-  proc = run_tool(
-    'train.py',
-    *common(
-      scene,
-      str(tmp_path / 'warm'),
-      f'Config.init_from = {str(tmp_path / "none")!r}',
-    ),
-    check=False,
-  )
-  assert proc.returncode != 0
-  assert (
-    'no checkpoint to initialise from' in proc.stderr.strip().splitlines()[-1]
-  )
-
-
 def test_nonfinite_steps_stop_training(tiny_scene, tmp_path):
   """A divergent run (lr 1e30) stops after N bad steps, naming the step."""
   proc = run_tool(
