@@ -105,13 +105,23 @@ def size_sweep_section(report):
       f'{best - r["psnr"]:.2f} | {at_budget[r["run"]]:.2f} |'
     )
   best_at_budget = max(at_budget, key=at_budget.get)
+  # The same rule at equal time: ties in size go to the quicker run.
+  within_at_budget = [
+    r for r in table if at_budget[r['run']] >= at_budget[best_at_budget] - 0.5
+  ]
+  smallest_at_budget = min(
+    within_at_budget, key=lambda r: (r['num_params'], r['seconds'])
+  )
   lines += [
     '',
     f'At equal steps the best is {best:.2f} dB and the smallest model within '
     f'0.5 dB of it is **{smallest["run"]}** ({smallest["num_params"]:,} '
     f'params, {smallest["psnr"]:.2f} dB). At equal training time '
     f'({budget:.0f} s) the best is **{best_at_budget}** '
-    f'({at_budget[best_at_budget]:.2f} dB).',
+    f'({at_budget[best_at_budget]:.2f} dB) and the smallest within 0.5 dB of '
+    f'it is **{smallest_at_budget["run"]}** '
+    f'({smallest_at_budget["num_params"]:,} params, '
+    f'{at_budget[smallest_at_budget["run"]]:.2f} dB).',
   ]
   return lines + ['']
 
