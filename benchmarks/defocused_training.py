@@ -12,7 +12,8 @@ Three runs of the same config (default: gin_configs/demo.gin) and seed:
   lens.split_aperture): 4x the rays and the time per step;
   ``lens_aware_sub4_b64`` does it at a quarter of the pixels per step (64),
   the rays per step of the other runs, and ``lens_aware_b64`` is its
-  control (64 pixels, one cone each);
+  control (64 pixels, one cone each); ``lens_aware_b1024`` spends
+  lens_aware_sub4's rays per step on 4x the pixels instead;
 * ``pinhole``: the same photos trained as pinholes
   (Config.use_image_lens = False), so the blur is baked into the scene;
 * ``all_in_focus``: the all-in-focus photos of the same scene
@@ -47,6 +48,7 @@ RUNS = {
     ['Config.train_subapertures = 4', 'Config.batch_size = 64'],
   ),
   'lens_aware_b64': (DEFOCUSED_DIR, ['Config.batch_size = 64']),
+  'lens_aware_b1024': (DEFOCUSED_DIR, ['Config.batch_size = 1024']),
   'pinhole': (DEFOCUSED_DIR, ['Config.use_image_lens = False']),
   'all_in_focus': (configs.DEMO_DATA_DIR, []),
 }
