@@ -271,16 +271,20 @@ def stability_section(report):
       'Aliasing: test PSNR at 1/f resolution against '
       'box-downsampled ground truth (4 test views). pe: NeRF, ipe: mip-NeRF, '
       'nerfocus: P-training from scratch, nerfocus_from_pe: P-training '
-      'started from the pe run (Config.init_from), steps in the command.',
+      "started from the pe run's parameters (Config.init_from; steps M + N: "
+      'M of the pe run, then N).',
       '',
-      '| model | '
+      '| model | steps | '
       + ' | '.join(f'1/{f}' for f in report['aliasing']['ipe'])
       + ' |',
-      '|---|' + '---|' * len(report['aliasing']['ipe']),
+      '|---|---|' + '---|' * len(report['aliasing']['ipe']),
     ]
+    steps = report.get('aliasing_steps', {})
     for name, values in report['aliasing'].items():
       lines.append(
-        f'| {name} | ' + ' | '.join(f'{v:.2f}' for v in values.values()) + ' |'
+        f'| {name} | {steps.get(name, "-")} | '
+        + ' | '.join(f'{v:.2f}' for v in values.values())
+        + ' |'
       )
   return lines + ['']
 

@@ -123,11 +123,25 @@ def box_downsample(img, factor):
   )
 
 
+def run_steps(config, step):
+  """'N' steps, or 'M + N' for a run started from another (init_from)."""
+  if not config.init_from:
+    return str(step)
+  source = utils.load_json(
+    os.path.join(config.init_from, 'eval', 'metrics.json')
+  )
+  return f'{source["step"]} + {step}'
+
+
 def aliasing(config, train_dir, factors=(1, 2, 4)):
-  """PSNR of renders at lower resolutions against downsampled GT."""
+  """PSNR of renders at lower resolutions against downsampled GT.
+
+  Returns:
+    {factor: PSNR} and the run's training steps (run_steps).
+  """
   config = configs.Config(**{**config.__dict__, 'train_dir': train_dir})
   test = datasets.load_dataset('test', config)
-  model, params, _ = cli.load_trained_model(config, test)
+  model, params, step = cli.load_trained_model(config, test)
   render_fn = train_utils.create_render_fn(model, config)
   out = {}
   for factor in factors:
@@ -143,7 +157,7 @@ def aliasing(config, train_dir, factors=(1, 2, 4)):
       gt = box_downsample(test.images[i], factor)
       psnrs.append(float(image.compute_psnr(np.clip(rendered, 0, 1), gt)))
     out[str(factor)] = float(np.mean(psnrs))
-  return out
+  return out, run_steps(config, step)
 
 
 def _block_rays(test, index, factor):
@@ -258,7 +272,10 @@ def main():
   if args.pe_dir and args.ipe_dir:
     configs.parse_gin([args.gin_configs], [], args.data_dir, args.ipe_dir)
     config = configs.load_config()
-    report['aliasing'] = {'ipe': aliasing(config, args.ipe_dir)}
+    report['aliasing'], report['aliasing_steps'] = {}, {}
+    report['aliasing']['ipe'], report['aliasing_steps']['ipe'] = aliasing(
+      config, args.ipe_dir
+    )
     configs.parse_gin(
       [args.gin_configs, 'gin_configs/baselines/nerf.gin'],
       [],
@@ -266,7 +283,9 @@ def main():
       args.pe_dir,
     )
     config = configs.load_config()
-    report['aliasing']['pe'] = aliasing(config, args.pe_dir)
+    report['aliasing']['pe'], report['aliasing_steps']['pe'] = aliasing(
+      config, args.pe_dir
+    )
   nerfocus_runs = {
     'nerfocus': args.nerfocus_dir,
     'nerfocus_from_pe': args.pe_start_dir,
@@ -275,7 +294,9 @@ def main():
     if train_dir:
       configs.parse_gin([args.gin_configs], [], args.data_dir, train_dir)
       config = configs.load_config()
-      report.setdefault('aliasing', {})[name] = aliasing(config, train_dir)
+      psnrs, steps = aliasing(config, train_dir)
+      report.setdefault('aliasing', {})[name] = psnrs
+      report.setdefault('aliasing_steps', {})[name] = steps
   os.makedirs(args.out, exist_ok=True)
   utils.save_json(path, report)
   plot(report, args.out)
