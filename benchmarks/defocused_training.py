@@ -109,21 +109,22 @@ def main():
       f'Config.max_steps = {args.steps}',
       'Config.eval_every = 0',
     ]
-    common.train(
-      [args.base_gin],
-      bindings,
-      data_dir,
-      train_dir,
-      log=os.path.join(args.work_dir, name + '.log'),
-      resume=True,
-    )
-    # Both scenes share the test split and its defocus ground truth. An
-    # evaluation of this very checkpoint is reused.
+    # A run evaluated (with the defocus ground truth) at the final step is
+    # finished: reuse it. Both scenes share the test split and its defocus
+    # ground truth.
     metrics_path = os.path.join(train_dir, 'eval', 'metrics.json')
     metrics = None
     if os.path.isfile(metrics_path):
       metrics = utils.load_json(metrics_path)
     if not metrics or metrics['step'] != args.steps or 'defocus' not in metrics:
+      common.train(
+        [args.base_gin],
+        bindings,
+        data_dir,
+        train_dir,
+        log=os.path.join(args.work_dir, name + '.log'),
+        resume=True,
+      )
       metrics = common.run_eval(
         [args.base_gin], bindings, DEFOCUSED_DIR, train_dir, defocus=True
       )
@@ -145,14 +146,16 @@ def main():
     print(results[-1], flush=True)
   by_run = {r['run']: r for r in results}
   gaps = {}
-  if {'lens_aware', 'pinhole'} <= by_run.keys():
-    gaps['lens_aware_minus_pinhole_db'] = (
-      by_run['lens_aware']['psnr'] - by_run['pinhole']['psnr']
-    )
-  if {'lens_aware', 'all_in_focus'} <= by_run.keys():
-    gaps['all_in_focus_minus_lens_aware_db'] = (
-      by_run['all_in_focus']['psnr'] - by_run['lens_aware']['psnr']
-    )
+  for name in by_run.keys() - {'pinhole', 'all_in_focus'}:
+    if 'pinhole' in by_run:
+      gaps[f'{name}_minus_pinhole_db'] = (
+        by_run[name]['psnr'] - by_run['pinhole']['psnr']
+      )
+    if 'all_in_focus' in by_run:
+      gaps[f'all_in_focus_minus_{name}_db'] = (
+        by_run['all_in_focus']['psnr'] - by_run[name]['psnr']
+      )
+  gaps = dict(sorted(gaps.items()))
   info = utils.load_json(os.path.join(DEFOCUSED_DIR, 'scene_info.json'))
   meta = utils.load_json(os.path.join(DEFOCUSED_DIR, 'transforms_train.json'))
   apertures = np.array([f['lens']['aperture'] for f in meta['frames']])
