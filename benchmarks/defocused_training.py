@@ -27,6 +27,7 @@ val/test splits. Writes benchmarks/results/defocused_training.json and .png
 
 import argparse
 import os
+import re
 import sys
 
 import imageio.v3 as iio
@@ -129,6 +130,8 @@ def main():
         [args.base_gin], bindings, DEFOCUSED_DIR, train_dir, defocus=True
       )
     timing = utils.load_json(os.path.join(train_dir, 'timing.json'))
+    with open(os.path.join(args.work_dir, name + '.log')) as f:
+      devices = re.findall(r'rays on (\d+) device', f.read())
     results.append(
       {
         'run': name,
@@ -141,6 +144,7 @@ def main():
         'steps': metrics['step'],
         'num_params': metrics['num_params'],
         'seconds': sum(t['seconds'] for t in timing),
+        'devices': int(devices[-1]) if devices else None,
       }
     )
     print(results[-1], flush=True)

@@ -162,19 +162,23 @@ def defocused_training_section(report):
     f'(apertures {scene["aperture_range"][0]:.3f} to '
     f'{scene["aperture_range"][1]:.3f}, largest circle of confusion per view '
     f'up to {scene["max_train_coc_px"]:g} px); the same all-in-focus test '
-    'views and defocus ground truth for every run.',
+    'views and defocus ground truth for every run. Train time is each '
+    "run's own wall clock on the CPU devices shown; some runs shared the "
+    'machine with other jobs, so read times as rough costs only.',
     '',
     '![defocused training](benchmarks/results/defocused_training.png)',
     '',
-    '| run | training photos | settings | params | steps | train time (s) | '
-    'test PSNR at A = 0 | SSIM | defocus PSNR | defocus SSIM |',
-    '|---|---|---|---|---|---|---|---|---|---|',
+    '| run | training photos | settings | params | steps | devices | '
+    'train time (s) | test PSNR at A = 0 | SSIM | defocus PSNR | '
+    'defocus SSIM |',
+    '|---|---|---|---|---|---|---|---|---|---|---|',
   ]
   for r in report['results']:
     settings = '; '.join(r.get('settings', [])) or '-'
     lines.append(
       f'| {r["run"]} | {r["data_dir"]} | {settings} | {r["num_params"]:,} | '
-      f'{r["steps"]} | {r["seconds"]:.0f} | {r["psnr"]:.2f} | '
+      f'{r["steps"]} | {r.get("devices") or "-"} | {r["seconds"]:.0f} | '
+      f'{r["psnr"]:.2f} | '
       f'{r["ssim"]:.4f} | {r["defocus_psnr"]:.2f} | '
       f'{r["defocus_ssim"]:.4f} |'
     )
