@@ -49,6 +49,18 @@ def train(
   return time.time() - start
 
 
+def finished_eval(train_dir, step):
+  """The metrics eval.py --defocus wrote for train_dir at step, or None."""
+  path = os.path.join(train_dir, 'eval', 'metrics.json')
+  if not os.path.isfile(path):
+    return None
+  with open(path) as f:
+    metrics = json.load(f)
+  if metrics['step'] != step or 'defocus' not in metrics:
+    return None
+  return metrics
+
+
 def run_eval(gin_files, bindings, data_dir, train_dir, defocus=False):
   """Runs eval.py; returns the metrics dict it wrote."""
   cmd = [sys.executable, os.path.join(REPO, 'eval.py')]

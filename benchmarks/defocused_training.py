@@ -113,11 +113,8 @@ def main():
     # A run evaluated (with the defocus ground truth) at the final step is
     # finished: reuse it. Both scenes share the test split and its defocus
     # ground truth.
-    metrics_path = os.path.join(train_dir, 'eval', 'metrics.json')
-    metrics = None
-    if os.path.isfile(metrics_path):
-      metrics = utils.load_json(metrics_path)
-    if not metrics or metrics['step'] != args.steps or 'defocus' not in metrics:
+    metrics = common.finished_eval(train_dir, args.steps)
+    if metrics is None:
       common.train(
         [args.base_gin],
         bindings,

@@ -94,9 +94,9 @@ def main():
     psnrs = [r['curve'][-1]['psnr'] for r in runs]
     gin_files = [args.base_gin] + speed_accuracy.METHODS[method]
     train_dir = os.path.join(args.work_dir, runs[0]['run'])
-    metrics = common.run_eval(
-      gin_files, [], args.data_dir, train_dir, defocus=True
-    )
+    metrics = common.finished_eval(
+      train_dir, runs[0]['curve'][-1]['step']
+    ) or common.run_eval(gin_files, [], args.data_dir, train_dir, defocus=True)
     rows[method] = {
       'seeds': method_seeds,
       'psnr': psnrs,

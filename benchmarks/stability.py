@@ -269,34 +269,30 @@ def main():
       apertures=[0.0, 0.1, 0.3, 1.0, 4.0, 40.0, 400.0],
       focus_dists=[config.near, 4.0, config.far, 1e6],
     )
+  # (name, run directory, gin overlays) of the models scored for aliasing.
+  aliasing_runs = []
   if args.pe_dir and args.ipe_dir:
-    configs.parse_gin([args.gin_configs], [], args.data_dir, args.ipe_dir)
-    config = configs.load_config()
     report['aliasing'], report['aliasing_steps'] = {}, {}
-    report['aliasing']['ipe'], report['aliasing_steps']['ipe'] = aliasing(
-      config, args.ipe_dir
-    )
+    aliasing_runs += [
+      ('ipe', args.ipe_dir, []),
+      ('pe', args.pe_dir, ['gin_configs/baselines/nerf.gin']),
+    ]
+  aliasing_runs += [
+    (name, train_dir, [])
+    for name, train_dir in [
+      ('nerfocus', args.nerfocus_dir),
+      ('nerfocus_from_pe', args.pe_start_dir),
+    ]
+    if train_dir
+  ]
+  for name, train_dir, overlays in aliasing_runs:
     configs.parse_gin(
-      [args.gin_configs, 'gin_configs/baselines/nerf.gin'],
-      [],
-      args.data_dir,
-      args.pe_dir,
+      [args.gin_configs] + overlays, [], args.data_dir, train_dir
     )
     config = configs.load_config()
-    report['aliasing']['pe'], report['aliasing_steps']['pe'] = aliasing(
-      config, args.pe_dir
-    )
-  nerfocus_runs = {
-    'nerfocus': args.nerfocus_dir,
-    'nerfocus_from_pe': args.pe_start_dir,
-  }
-  for name, train_dir in nerfocus_runs.items():
-    if train_dir:
-      configs.parse_gin([args.gin_configs], [], args.data_dir, train_dir)
-      config = configs.load_config()
-      psnrs, steps = aliasing(config, train_dir)
-      report.setdefault('aliasing', {})[name] = psnrs
-      report.setdefault('aliasing_steps', {})[name] = steps
+    psnrs, steps = aliasing(config, train_dir)
+    report.setdefault('aliasing', {})[name] = psnrs
+    report.setdefault('aliasing_steps', {})[name] = steps
   os.makedirs(args.out, exist_ok=True)
   utils.save_json(path, report)
   plot(report, args.out)
