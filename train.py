@@ -24,6 +24,7 @@ from nerfocus_jax import cli
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
 from nerfocus_jax import image
+from nerfocus_jax import learned_focus
 from nerfocus_jax import models
 from nerfocus_jax import parallel
 from nerfocus_jax import train_utils
@@ -78,6 +79,34 @@ def _record_timing(train_dir, from_step, to_step, seconds):
   utils.save_json(path, runs)
 
 
+def _write_learned_focus(params, dataset, config):
+  """Writes TRAIN_DIR/learned_focus.json and prints the comparison."""
+  _, focus_params = learned_focus.split_params(params)
+  result = learned_focus.report(
+    jax.device_get(focus_params),
+    config.focus_lr_mult,
+    list(dataset.names),
+    np.asarray(dataset.image_indices),
+    dataset.lens_apertures,
+    dataset.lens_focus_dists,
+    dataset.focal,
+    dataset.near,
+    dataset.far,
+  )
+  path = os.path.join(config.train_dir, learned_focus.REPORT_FILE)
+  utils.save_json(path, result)
+  summary = f'learned focus distances in {path}'
+  if result['num_compared']:
+    summary += (
+      f'; against the {result["num_compared"]} recorded ones: mean relative '
+      f'error {result["mean_rel_error"]:.3f} (start '
+      f'{result["initial_mean_rel_error"]:.3f}), blur left on the true focal '
+      f'plane {result["mean_coc_error_px"]:.2f} px (start '
+      f'{result["initial_mean_coc_error_px"]:.2f} px)'
+    )
+  print(summary, file=sys.stderr)
+
+
 def _use_sharded_data(config) -> bool:
   """Whether the training pixels are split over the devices."""
   if config.train_data_sharding == 'auto':
@@ -108,15 +137,16 @@ def main(argv):
 
   base_rng = jax.random.PRNGKey(config.seed)
   init_rng, base_rng = jax.random.split(base_rng)
+  num_focus = dataset.num_split_images if config.learn_focus else 0
   model, state, lr_fn = train_utils.create_train_state(
-    init_rng, dataset, config
+    init_rng, dataset, config, num_focus
   )
   checkpoints.check_compatible(
-    config.train_dir, checkpoints.model_signature(model)
+    config.train_dir, checkpoints.model_signature(model, num_focus)
   )
   # The operative config, after every configurable has been built.
   configs.load_config(save_dir=config.train_dir)
-  num_params = models.num_params(state.params)
+  num_params = models.num_params(learned_focus.split_params(state.params)[0])
 
   # Parameters and optimiser state live on every device.
   state = parallel.replicate(mesh, state)
@@ -167,6 +197,11 @@ def main(argv):
     f'{config.batch_size} rays on {mesh.devices.size} device(s)',
     file=sys.stderr,
   )
+  if num_focus:
+    print(
+      f'learning the focus distances of {num_focus} training images',
+      file=sys.stderr,
+    )
   nonfinite_run = 0
   pending_finite = None
   last_time, last_step = time.time(), start_step
@@ -243,6 +278,8 @@ def main(argv):
   bar.close()
   if is_main:
     _record_timing(config.train_dir, start_step, step, time.time() - loop_start)
+  if is_main and num_focus:
+    _write_learned_focus(state.params, dataset, config)
   if step == start_step and start_step >= last_step_to_run:
     print(f'already trained to step {start_step}', file=sys.stderr)
   mgr.close()

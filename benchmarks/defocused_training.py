@@ -17,12 +17,20 @@ Three runs of the same config (default: gin_configs/demo.gin) and seed:
 * ``pinhole``: the same photos trained as pinholes
   (Config.use_image_lens = False), so the blur is baked into the scene;
 * ``all_in_focus``: the all-in-focus photos of the same scene
-  (data/demo_blender), the ceiling.
+  (data/demo_blender), the ceiling;
+* ``lens_aware_learned_focus``: lens-aware training with every training
+  image's focus distance unknown, learned with the scene
+  (Config.learn_focus); the report adds how close the learned focus
+  distances come to the recorded ones (TRAIN_DIR/learned_focus.json).
+
+--data_dir picks another defocused variant of the demo scene (made by
+tools/make_scene.py --train_lens random --eval_from data/demo_blender, so it
+shares the test views); --name names its results.
 
 Each is evaluated on the same all-in-focus test views at A = 0 and on the
 thin-lens ground truth (eval.py --defocus); the two scenes share their
-val/test splits. Writes benchmarks/results/defocused_training.json and .png
-(test view 0 at A = 0 for the three runs, beside the ground truth).
+val/test splits. Writes benchmarks/results/NAME.json and .png (test view 0
+at A = 0 for each run, beside the ground truth).
 """
 
 import argparse
@@ -41,28 +49,39 @@ from nerfocus_jax import configs  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
 DEFOCUSED_DIR = os.path.join(configs.REPO_DIR, 'data', 'demo_blender_defocused')
+# Run name -> (trains on the defocused photos, extra gin bindings).
 RUNS = {
-  'lens_aware': (DEFOCUSED_DIR, []),
-  'lens_aware_sub4': (DEFOCUSED_DIR, ['Config.train_subapertures = 4']),
+  'lens_aware': (True, []),
+  'lens_aware_sub4': (True, ['Config.train_subapertures = 4']),
   'lens_aware_sub4_b64': (
-    DEFOCUSED_DIR,
+    True,
     ['Config.train_subapertures = 4', 'Config.batch_size = 64'],
   ),
-  'lens_aware_b64': (DEFOCUSED_DIR, ['Config.batch_size = 64']),
-  'lens_aware_b1024': (DEFOCUSED_DIR, ['Config.batch_size = 1024']),
-  'pinhole': (DEFOCUSED_DIR, ['Config.use_image_lens = False']),
-  'all_in_focus': (configs.DEMO_DATA_DIR, []),
+  'lens_aware_b64': (True, ['Config.batch_size = 64']),
+  'lens_aware_b1024': (True, ['Config.batch_size = 1024']),
+  'lens_aware_learned_focus': (True, ['Config.learn_focus = True']),
+  'pinhole': (True, ['Config.use_image_lens = False']),
+  'all_in_focus': (False, []),
 }
+FOCUS_SUMMARY = (
+  'num_compared',
+  'initial_focus_distance',
+  'mean_rel_error',
+  'median_rel_error',
+  'initial_mean_rel_error',
+  'mean_coc_error_px',
+  'initial_mean_coc_error_px',
+)
 
 
-def plot(results, work_dir, out_dir):
+def plot(results, work_dir, out_path, data_dir):
   """Test view 0 at A = 0: ground truth and each run, side by side."""
   import matplotlib  # noqa: PLC0415
 
   matplotlib.use('Agg')
   import matplotlib.pyplot as plt  # noqa: PLC0415
 
-  gt = iio.imread(os.path.join(DEFOCUSED_DIR, 'train', 'r_0.png'))
+  gt = iio.imread(os.path.join(data_dir, 'train', 'r_0.png'))
   panels = [('a defocused training photo', gt)]
   for r in results:
     path = os.path.join(
@@ -79,7 +98,14 @@ def plot(results, work_dir, out_dir):
     ax.set_title(title, fontsize=7)
     ax.axis('off')
   fig.tight_layout()
-  fig.savefig(os.path.join(out_dir, 'defocused_training.png'), dpi=120)
+  fig.savefig(out_path, dpi=120)
+  plt.close(fig)
+
+
+def _display_path(path):
+  """The path relative to the repository when inside it."""
+  rel = os.path.relpath(path, configs.REPO_DIR)
+  return path if rel.startswith('..') else rel
 
 
 def main():
@@ -89,6 +115,10 @@ def main():
   parser.add_argument('--runs', default=','.join(RUNS))
   parser.add_argument('--base_gin', default='gin_configs/demo.gin')
   parser.add_argument('--work_dir', default='/tmp/nerfocus_defocused')
+  parser.add_argument(
+    '--data_dir', default=DEFOCUSED_DIR, help='The defocused photos.'
+  )
+  parser.add_argument('--name', default='defocused_training')
   parser.add_argument('--out', default=common.RESULTS)
   parser.add_argument(
     '--plot_only',
@@ -96,14 +126,18 @@ def main():
     help='Redraw the figure from the results JSON and --work_dir renders.',
   )
   args = parser.parse_args()
+  data_dir = os.path.abspath(args.data_dir)
+  json_path = os.path.join(args.out, args.name + '.json')
+  png_path = os.path.join(args.out, args.name + '.png')
   if args.plot_only:
-    report = utils.load_json(os.path.join(args.out, 'defocused_training.json'))
-    plot(report['results'], args.work_dir, args.out)
+    report = utils.load_json(json_path)
+    plot(report['results'], args.work_dir, png_path, data_dir)
     return
   os.makedirs(args.work_dir, exist_ok=True)
   results = []
   for name in args.runs.split(','):
-    data_dir, extra = RUNS[name]
+    defocused, extra = RUNS[name]
+    run_data = data_dir if defocused else configs.DEMO_DATA_DIR
     train_dir = os.path.join(args.work_dir, name)
     bindings = extra + [
       f'Config.seed = {args.seed}',
@@ -118,21 +152,26 @@ def main():
       common.train(
         [args.base_gin],
         bindings,
-        data_dir,
+        run_data,
         train_dir,
         log=os.path.join(args.work_dir, name + '.log'),
         resume=True,
       )
       metrics = common.run_eval(
-        [args.base_gin], bindings, DEFOCUSED_DIR, train_dir, defocus=True
+        [args.base_gin], bindings, data_dir, train_dir, defocus=True
       )
     timing = utils.load_json(os.path.join(train_dir, 'timing.json'))
     with open(os.path.join(args.work_dir, name + '.log')) as f:
       devices = re.findall(r'rays on (\d+) device', f.read())
+    focus_path = os.path.join(train_dir, 'learned_focus.json')
+    focus = None
+    if os.path.isfile(focus_path):
+      report = utils.load_json(focus_path)
+      focus = {k: report[k] for k in FOCUS_SUMMARY if k in report}
     results.append(
       {
         'run': name,
-        'data_dir': os.path.relpath(data_dir, configs.REPO_DIR),
+        'data_dir': _display_path(run_data),
         'settings': extra,
         'psnr': metrics['psnr'],
         'ssim': metrics['ssim'],
@@ -142,6 +181,7 @@ def main():
         'num_params': metrics['num_params'],
         'seconds': sum(t['seconds'] for t in timing),
         'devices': int(devices[-1]) if devices else None,
+        'learned_focus': focus,
       }
     )
     print(results[-1], flush=True)
@@ -157,16 +197,17 @@ def main():
         by_run['all_in_focus']['psnr'] - by_run[name]['psnr']
       )
   gaps = dict(sorted(gaps.items()))
-  info = utils.load_json(os.path.join(DEFOCUSED_DIR, 'scene_info.json'))
-  meta = utils.load_json(os.path.join(DEFOCUSED_DIR, 'transforms_train.json'))
+  info = utils.load_json(os.path.join(data_dir, 'scene_info.json'))
+  meta = utils.load_json(os.path.join(data_dir, 'transforms_train.json'))
   apertures = np.array([f['lens']['aperture'] for f in meta['frames']])
   os.makedirs(args.out, exist_ok=True)
   utils.save_json(
-    os.path.join(args.out, 'defocused_training.json'),
+    json_path,
     {
       'command': ' '.join(['python'] + sys.argv),
       'machine': common.machine(),
       'scene': {
+        'data_dir': _display_path(data_dir),
         'max_train_coc_px': info.get('max_train_coc_px'),
         'train_views': len(meta['frames']),
         'aperture_range': [float(apertures.min()), float(apertures.max())],
@@ -175,7 +216,7 @@ def main():
       'gaps': gaps,
     },
   )
-  plot(results, args.work_dir, args.out)
+  plot(results, args.work_dir, png_path, data_dir)
   for r in results:
     print(
       f'{r["run"]:14s} A=0 {r["psnr"]:6.2f} dB  defocus '

@@ -154,9 +154,22 @@ def price_section(report):
   return lines + ['']
 
 
-def defocused_training_section(report):
-  lines = ['## Training from defocused photos', ''] + _header(report)
+def defocused_training_section(report, stem):
   scene = report['scene']
+  title = '## Training from defocused photos'
+  if stem != 'defocused_training':
+    title += f' ({scene["max_train_coc_px"]:g} px variant)'
+  lines = [title, ''] + _header(report)
+  data_dir = scene.get('data_dir', 'data/demo_blender_defocused')
+  if not data_dir.startswith('data/'):
+    lines += [
+      f'The photos ({data_dir}) are not shipped; make them with '
+      '`python tools/make_scene.py --layout blender --train_lens random '
+      f'--max_train_coc_px {scene["max_train_coc_px"]:g} '
+      f'--eval_from data/demo_blender --out_dir {data_dir}` (Blender venv, '
+      'see README).',
+      '',
+    ]
   lines += [
     f'{scene["train_views"]} training views, each through its own thin lens '
     f'(apertures {scene["aperture_range"][0]:.3f} to '
@@ -166,7 +179,7 @@ def defocused_training_section(report):
     "run's own wall clock on the CPU devices shown; some runs shared the "
     'machine with other jobs, so read times as rough costs only.',
     '',
-    '![defocused training](benchmarks/results/defocused_training.png)',
+    f'![defocused training](benchmarks/results/{stem}.png)',
     '',
     '| run | training photos | settings | params | steps | devices | '
     'train time (s) | test PSNR at A = 0 | SSIM | defocus PSNR | '
@@ -185,6 +198,27 @@ def defocused_training_section(report):
   lines.append('')
   for key, value in report['gaps'].items():
     lines.append(f'- {key}: {value:+.2f} dB')
+  learned = [r for r in report['results'] if r.get('learned_focus')]
+  if learned:
+    lines += [
+      '',
+      'Learned focus distances (Config.learn_focus) against the recorded '
+      'ones; the blur error is the circle of confusion the learned focus '
+      "leaves on the image's true focal plane, f A |1/l - 1/l_true| pixels:",
+      '',
+      '| run | images | start l | mean rel. error (start) | median rel. '
+      'error | mean blur error px (start) |',
+      '|---|---|---|---|---|---|',
+    ]
+    for r in learned:
+      f = r['learned_focus']
+      lines.append(
+        f'| {r["run"]} | {f["num_compared"]} | '
+        f'{f["initial_focus_distance"]:.3f} | {f["mean_rel_error"]:.3f} '
+        f'({f["initial_mean_rel_error"]:.3f}) | {f["median_rel_error"]:.3f} '
+        f'| {f["mean_coc_error_px"]:.2f} ({f["initial_mean_coc_error_px"]:.2f})'
+        ' |'
+      )
   return lines + ['']
 
 
@@ -319,9 +353,10 @@ def main():
   report = _load('price_of_defocus')
   if report:
     lines += price_section(report)
-  report = _load('defocused_training')
-  if report:
-    lines += defocused_training_section(report)
+  for name in sorted(os.listdir(common.RESULTS)):
+    if name.startswith('defocused_training') and name.endswith('.json'):
+      stem = name[: -len('.json')]
+      lines += defocused_training_section(_load(stem), stem)
   report = _load('defocus_accuracy')
   if report:
     lines += defocus_section(report)

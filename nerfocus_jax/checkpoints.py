@@ -12,6 +12,8 @@ from nerfocus_jax import utils
 
 CHECKPOINT_SUBDIR = 'checkpoints'
 SIGNATURE_FILE = 'model_signature.json'
+# The signature entry counting the learned focus distances (learn_focus).
+FOCUS_IMAGES_KEY = 'learned_focus_images'
 
 # The gin-bound settings that change the parameter tree or the meaning of
 # the parameters; a checkpoint trained with other values cannot be resumed.
@@ -35,11 +37,13 @@ class CheckpointError(ValueError):
   """A checkpoint cannot be used; the message says why."""
 
 
-def model_signature(model: Any) -> dict[str, str]:
+def model_signature(model: Any, num_focus_images: int = 0) -> dict[str, str]:
   """The values of the settings in _SIGNATURE_KEYS for this model.
 
   Args:
     model: the models.Model (its MLP's values come from gin).
+    num_focus_images: how many learned focus distances the parameters hold
+      (Config.learn_focus); recorded as FOCUS_IMAGES_KEY when > 0.
 
   Returns:
     A dict from setting name to its value, as strings.
@@ -54,7 +58,25 @@ def model_signature(model: Any) -> dict[str, str]:
         mlp_values[key] = repr(gin.query_parameter(key))
       except ValueError:
         mlp_values[key] = 'default'
+  if num_focus_images > 0:
+    mlp_values[FOCUS_IMAGES_KEY] = repr(int(num_focus_images))
   return mlp_values
+
+
+def saved_num_focus_images(train_dir: str) -> int:
+  """How many learned focus distances train_dir's checkpoints hold.
+
+  Raises:
+    CheckpointError: the run's signature does not record them.
+  """
+  path = os.path.join(train_dir, SIGNATURE_FILE)
+  saved = utils.load_json(path) if os.path.isfile(path) else {}
+  if FOCUS_IMAGES_KEY not in saved:
+    raise CheckpointError(
+      f'{train_dir} holds no learned focus distances, but '
+      "Config.learn_focus is set (use the run's own config)"
+    )
+  return int(saved[FOCUS_IMAGES_KEY])
 
 
 def check_compatible(train_dir: str, signature: dict[str, str]):

@@ -12,6 +12,7 @@ import jax
 from nerfocus_jax import checkpoints
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
+from nerfocus_jax import learned_focus
 from nerfocus_jax import parallel
 from nerfocus_jax import train_utils
 
@@ -121,16 +122,20 @@ def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
     mesh: if given, the parameters are restored replicated over it.
 
   Returns:
-    (model, params, step).
+    (model, params, step); params are the model's own (learned focus
+    distances, if any, are left out).
 
   Raises:
     CheckpointError: train_dir holds no checkpoint, or an incompatible one.
   """
+  num_focus = 0
+  if config.learn_focus:
+    num_focus = checkpoints.saved_num_focus_images(config.train_dir)
   model, state, _ = train_utils.create_train_state(
-    jax.random.PRNGKey(config.seed), dataset, config
+    jax.random.PRNGKey(config.seed), dataset, config, num_focus
   )
   checkpoints.check_compatible(
-    config.train_dir, checkpoints.model_signature(model)
+    config.train_dir, checkpoints.model_signature(model, num_focus)
   )
   if mesh is not None:
     state = parallel.replicate(mesh, state)
@@ -142,4 +147,5 @@ def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
       f'{config.train_dir}: no checkpoint found; run train.py with '
       '--train_dir first'
     )
-  return model, state.params, int(step)
+  params, _ = learned_focus.split_params(state.params)
+  return model, params, int(step)

@@ -55,6 +55,13 @@ class Config:
   # (lens.split_aperture): costs that many times the rays per step; 1 is the
   # plain composite cone. Metric rays only (not with use_ndc).
   train_subapertures: int = 1
+  # Learn each training image's focus distance jointly with the scene (for
+  # photos whose focus is unknown; a recorded one is then only reported), one
+  # parameter per image started mid-range in disparity (learned_focus.py).
+  # The aperture stays the recorded one. Metric rays only (not with use_ndc).
+  learn_focus: bool = False
+  # Learning-rate multiplier of the focus parameters (a reparametrisation).
+  focus_lr_mult: float = 10.0
   # Optimisation.
   seed: int = 0
   batch_size: int = 4096
@@ -184,6 +191,20 @@ def validate_config(config: Config):
     raise ConfigError(
       'Config.train_subapertures > 1 needs metric rays: it is not supported '
       'with Config.use_ndc'
+    )
+  if config.learn_focus and config.use_ndc:
+    raise ConfigError(
+      'Config.learn_focus needs metric rays: it is not supported with '
+      'Config.use_ndc'
+    )
+  if config.learn_focus and not config.use_image_lens:
+    raise ConfigError(
+      "Config.learn_focus learns the focus of the images' lenses: it needs "
+      'Config.use_image_lens = True'
+    )
+  if config.focus_lr_mult <= 0:
+    raise ConfigError(
+      f'Config.focus_lr_mult must be > 0, got {config.focus_lr_mult}'
     )
   if config.focal_length is not None and config.focal_length <= 0:
     raise ConfigError(

@@ -371,9 +371,10 @@ class Dataset:
     """
     if self.lens_apertures is None:
       return self.make_rays(self.camtoworlds)
-    focus = np.where(
-      self.lens_apertures > 0, self.lens_focus_dists, self.far
-    ).astype(np.float32)
+    # Unknown focus distances (learn_focus) get a placeholder the train step
+    # replaces.
+    known = (self.lens_apertures > 0) & np.isfinite(self.lens_focus_dists)
+    focus = np.where(known, self.lens_focus_dists, self.far).astype(np.float32)
     return self.make_rays(
       self.camtoworlds, aperture=self.lens_apertures, focus_dist=focus
     )
@@ -517,7 +518,10 @@ class Blender(Dataset):
     lenses = [frame.get('lens') for frame in meta['frames']]
     if any(lens is not None for lens in lenses):
       self.lens_apertures, self.lens_focus_dists = _parse_lenses(
-        lenses, json_path, [f'frame {i}' for i in range(len(lenses))]
+        lenses,
+        json_path,
+        [f'frame {i}' for i in range(len(lenses))],
+        allow_unknown_focus=config.learn_focus,
       )
 
   def _load_depths(
@@ -776,7 +780,10 @@ def _llff_focal(scene: _LLFFScene, row: int, width: int) -> float:
 
 
 def _parse_lenses(
-  lenses: list[Any], path: str, labels: list[str]
+  lenses: list[Any],
+  path: str,
+  labels: list[str],
+  allow_unknown_focus: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
   """Per-image lens settings; None entries are pinholes.
 
@@ -784,10 +791,13 @@ def _parse_lenses(
     lenses: one {"aperture", "focus_distance"} dict or None per image.
     path: the file they come from (for messages).
     labels: one label per image (for messages).
+    allow_unknown_focus: accept lenses without "focus_distance"
+      (Config.learn_focus).
 
   Returns:
-    apertures [N] (0 for pinholes) and focus distances [N] (0 for pinholes),
-    float32, in the file's units.
+    apertures [N] (0 for pinholes) and focus distances [N] (0 for pinholes,
+    NaN where "focus_distance" is omitted or null: unknown, see
+    Config.learn_focus), float32, in the file's units.
   """
   apertures = np.zeros(len(lenses), np.float32)
   focus = np.zeros(len(lenses), np.float32)
@@ -796,12 +806,19 @@ def _parse_lenses(
       continue
     if not isinstance(lens, dict):
       raise DataError(f'{path}: {label} "lens" must be an object')
-    for key in ('aperture', 'focus_distance'):
-      if key not in lens:
-        raise DataError(f'{path}: {label} "lens" is missing "{key}"')
+    if 'aperture' not in lens:
+      raise DataError(f'{path}: {label} "lens" is missing "aperture"')
     apertures[i] = _positive_float(
       lens['aperture'], path, f'{label} aperture', allow_zero=True
     )
+    if lens.get('focus_distance') is None:
+      if not allow_unknown_focus:
+        raise DataError(
+          f'{path}: {label} "lens" is missing "focus_distance" (record it, '
+          'or set Config.learn_focus = True to learn it)'
+        )
+      focus[i] = np.nan
+      continue
     focus[i] = _positive_float(
       lens['focus_distance'], path, f'{label} focus_distance'
     )
@@ -864,7 +881,10 @@ class LLFF(Dataset):
       if unknown:
         raise DataError(f'{lens_path}: no image named {unknown[0]!r}')
       apertures, focus = _parse_lenses(
-        [mapping.get(n) for n in self.names], lens_path, list(self.names)
+        [mapping.get(n) for n in self.names],
+        lens_path,
+        list(self.names),
+        allow_unknown_focus=config.learn_focus,
       )
       # Lens values are metric in the file; the loader rescaled the scene.
       self.lens_apertures = apertures * np.float32(self.scene_scale)

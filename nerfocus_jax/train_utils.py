@@ -15,6 +15,7 @@ import optax
 
 from nerfocus_jax import configs
 from nerfocus_jax import image
+from nerfocus_jax import learned_focus
 from nerfocus_jax import lens
 from nerfocus_jax import math
 from nerfocus_jax import models
@@ -31,12 +32,15 @@ class TrainData:
     images: [K, P, 3] the target colours under each of the K blur kernels.
     radius_scales: [K] cone-radius factor of each kernel.
     kernel_logits: [K] log-probabilities of the kernels.
+    image_ids: [P] int32 index of each pixel's image in the training split
+      (for Config.learn_focus), or None.
   """
 
   rays: utils.Rays
   images: jax.Array
   radius_scales: jax.Array
   kernel_logits: jax.Array
+  image_ids: Optional[jax.Array] = None
 
 
 def probs_to_logits(probs: Any, xp: Any = np) -> Any:
@@ -65,11 +69,14 @@ def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
   scales = np.asarray(
     lens.radius_scale_from_kernel_variance(dataset.kernel_variances)
   )
+  pixels = dataset.height * dataset.width
+  image_ids = np.repeat(np.asarray(dataset.image_indices, np.int32), pixels)
   return TrainData(
     rays=rays,
     images=images,
     radius_scales=scales.astype(np.float32),
     kernel_logits=logits.astype(np.float32),
+    image_ids=image_ids,
   )
 
 
@@ -112,7 +119,7 @@ def make_sharded_train_data(
   pixels = dataset.height * dataset.width
   per_block = -(-dataset.num_split_images // num_blocks) * pixels
   image_block = np.asarray(dataset.image_indices) % num_blocks
-  ray_blocks, image_blocks = {}, {}
+  ray_blocks, image_blocks, id_blocks = {}, {}, {}
   for d in parallel.local_blocks(mesh):
     mine = np.flatnonzero(image_block == d)
     if mine.size == 0:
@@ -125,6 +132,7 @@ def make_sharded_train_data(
     pix = np.concatenate([pix, np.full(per_block - pix.size, pix[0])])
     ray_blocks[d] = jax.tree.map(lambda x, p=pix: x[p], host.rays)
     image_blocks[d] = host.images[:, pix]
+    id_blocks[d] = host.image_ids[pix]
   rays = jax.tree.map(
     lambda *leaves: parallel.assemble_blocks(
       mesh, dict(zip(ray_blocks, leaves, strict=True))
@@ -148,6 +156,7 @@ def make_sharded_train_data(
       images=images,
       radius_scales=small[0],
       kernel_logits=small[1],
+      image_ids=parallel.assemble_blocks(mesh, id_blocks),
     ),
     valid=valid,
   )
@@ -272,22 +281,37 @@ def create_optimizer(
 
 
 def create_train_state(
-  rng: jax.Array, dataset: Any, config: configs.Config
+  rng: jax.Array,
+  dataset: Any,
+  config: configs.Config,
+  num_focus_images: int = 0,
 ) -> tuple[models.Model, train_state.TrainState, Callable]:
   """Builds the model, its parameters and the optimiser state.
 
   Args:
     rng: a PRNG key for the initialisation.
-    dataset: any Dataset (its rays trace the shapes).
+    dataset: any Dataset (its rays trace the shapes; its near and far start
+      the learned focus distances).
     config: the run configuration.
+    num_focus_images: with config.learn_focus, the number of training images
+      whose focus distances are learned (learned_focus.FOCUS_KEY joins the
+      parameters).
 
   Returns:
     The model, a TrainState at step 0 and the learning-rate schedule.
   """
   model, variables = models.construct_model(rng, dataset.rays, config)
+  params = variables['params']
+  if config.learn_focus:
+    if num_focus_images < 1:
+      raise ValueError('Config.learn_focus needs num_focus_images >= 1')
+    focus = learned_focus.init_params(
+      num_focus_images, dataset.near, dataset.far, config.focus_lr_mult
+    )
+    params = learned_focus.join_params(params, jax.tree.map(jnp.asarray, focus))
   tx, lr_fn = create_optimizer(config)
   state = train_state.TrainState.create(
-    apply_fn=model.apply, params=variables['params'], tx=tx
+    apply_fn=model.apply, params=params, tx=tx
   )
   # A concrete int32 step, so the first call compiles the same program as
   # every later one (a Python 0 would be weakly typed).
@@ -312,7 +336,9 @@ def create_train_step(
   probabilities with the step's key, gathers the batch's target colours from
   that kernel's images and widens the cones by its radius scale. With
   config.train_subapertures > 1 each ray is rendered as that many
-  sub-aperture rays (split_rays_aperture) whose colours are averaged. The
+  sub-aperture rays (split_rays_aperture) whose colours are averaged. With
+  config.learn_focus each ray's focus distance is its image's learned one
+  (learned_focus.apply_to_rays), trained with the scene. The
   kernel is an array index, so one compiled step serves every kernel. A step
   whose loss or gradients are not finite leaves the parameters and the
   optimiser state unchanged (stats['finite'] is 0 then).
@@ -331,28 +357,45 @@ def create_train_step(
   """
 
   def gather(data, kernel, indices):
+    ids = None
     if sharded_mesh is not None:
       rays = parallel.gather_blocks(sharded_mesh, data.rays, indices)
       images = parallel.gather_blocks(sharded_mesh, data.images, indices, 1)
-      return rays, images[kernel]
+      if config.learn_focus:
+        ids = parallel.gather_blocks(sharded_mesh, data.image_ids, indices)
+      return rays, images[kernel], ids
     rays = jax.tree.map(lambda x: x[indices], data.rays)
+    if config.learn_focus:
+      ids = data.image_ids[indices]
     # One gather (kernel, pixel): never materialise a whole kernel slice.
-    return rays, data.images[kernel, indices]
+    return rays, data.images[kernel, indices], ids
 
   def train_step(rng, state, data, indices):
     rng, kernel_key, render_key = jax.random.split(rng, 3)
     logits = kernel_logits_at(state.step, config, data.kernel_logits)
     kernel = jax.random.categorical(kernel_key, logits)
-    rays, target = gather(data, kernel, indices)
+    if config.learn_focus and data.image_ids is None:
+      raise ValueError('Config.learn_focus needs TrainData.image_ids')
+    rays, target, image_ids = gather(data, kernel, indices)
     radius_scale = data.radius_scales[kernel]
     num_sub = config.train_subapertures
+    split_key = None
     if num_sub > 1:
       # Split off the render key: runs without sub-apertures keep their draws.
       render_key, split_key = jax.random.split(render_key)
-      rays = split_rays_aperture(split_key, rays, num_sub)
 
     def loss_fn(params):
-      outputs = model.apply({'params': params}, render_key, rays, radius_scale)
+      model_params, focus_params = learned_focus.split_params(params)
+      batch = rays
+      if focus_params is not None:
+        batch = learned_focus.apply_to_rays(
+          batch, image_ids, focus_params, config.focus_lr_mult
+        )
+      if num_sub > 1:
+        batch = split_rays_aperture(split_key, batch, num_sub)
+      outputs = model.apply(
+        {'params': model_params}, render_key, batch, radius_scale
+      )
       if num_sub > 1:
         # A pixel's colour is the mean over its sub-apertures.
         rgbs = [out['rgb'].mean(axis=-2) for out in outputs]
@@ -400,7 +443,9 @@ def create_render_fn(model: models.Model, config: configs.Config) -> Callable:
   """
 
   def render_fn(params, rays):
-    out = model.apply({'params': params}, None, rays, jnp.ones((1, 1)))[-1]
+    model_params, _ = learned_focus.split_params(params)
+    out = model.apply({'params': model_params}, None, rays, jnp.ones((1, 1)))
+    out = out[-1]
     return {'rgb': out['rgb'], 'depth': out['depth'], 'acc': out['acc']}
 
   if config.disable_jit:
