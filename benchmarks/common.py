@@ -14,12 +14,20 @@ RESULTS = os.path.join(REPO, 'benchmarks', 'results')
 sys.path.insert(0, REPO)
 
 
-def machine() -> str:
-  """A short description of this machine for the reports."""
+def machine(in_process: bool = False) -> str:
+  """A short description of this machine for the reports.
+
+  Args:
+    in_process: the benchmark computes in this process, so its device count
+      is the one measured; otherwise (train.py and eval.py subprocesses, which
+      split the CPU themselves, see cli.set_cpu_devices) it is left out and
+      the tables give each run's own.
+  """
   devices = jax.devices()
+  count = f'{len(devices)} ' if in_process else ''
   return (
     f'{platform.machine()}, {os.cpu_count()} cores, '
-    f'{len(devices)} {devices[0].platform} device(s), jax {jax.__version__}'
+    f'{count}{devices[0].platform} device(s), jax {jax.__version__}'
   )
 
 

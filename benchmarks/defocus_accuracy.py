@@ -290,7 +290,7 @@ def main():
   os.makedirs(args.out, exist_ok=True)
   report = {
     'command': ' '.join(['python'] + sys.argv),
-    'machine': common.machine(),
+    'machine': common.machine(in_process=True),
     'runs': runs_info,
     'summary': summary,
     'frames': rows,
