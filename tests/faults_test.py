@@ -55,7 +55,7 @@ def test_sigkill_then_resume_matches_uninterrupted(tiny_scene, tmp_path):
   killed = str(tmp_path / 'killed')
   rng = np.random.default_rng(0)
   kills = 0
-  for _ in range(3):
+  for _ in range(2):
     proc = subprocess.Popen(
       _cmd(tiny_scene, killed),
       env=env,

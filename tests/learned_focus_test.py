@@ -1,4 +1,7 @@
-"""Per-image focus distances learned with the scene (Config.learn_focus)."""
+"""Per-image focus distances learned with the scene (Config.learn_focus).
+
+The sharded train step's focus updates are tested in parallel_test.py.
+"""
 
 import json
 import os
@@ -99,27 +102,6 @@ def test_unknown_focus_needs_learn_focus(tiny_scene, tmp_path):
   train = datasets.load_dataset('train', config)
   assert np.isnan(train.lens_focus_dists[2])
   assert np.all(np.isfinite(train.rays.focus_dist))
-
-
-def test_train_step_moves_only_lens_images_focus(tiny_scene, tmp_path):
-  scene = _scene(tiny_scene, tmp_path)
-  config = _config(scene, tmp_path, 'Config.learn_focus = True')
-  train = datasets.load_dataset('train', config)
-  model, state, lr_fn = train_utils.create_train_state(
-    jax.random.PRNGKey(0), train, config, train.num_split_images
-  )
-  step = train_utils.create_train_step(model, config, lr_fn)
-  data = jax.device_put(train_utils.make_train_data(train, config))
-  before = np.asarray(state.params[learned_focus.FOCUS_KEY]['raw'])
-  rng = np.random.default_rng(0)
-  for i in range(3):
-    # Pixels of images 0 to 3: two pinholes and both lens images.
-    indices = rng.integers(0, 4 * 16 * 16, config.batch_size, np.int32)
-    state, stats, _ = step(jax.random.PRNGKey(i), state, data, indices)
-    assert int(stats['finite']) == 1
-  after = np.asarray(state.params[learned_focus.FOCUS_KEY]['raw'])
-  moved = np.abs(after - before) > 0
-  np.testing.assert_array_equal(moved, [i in LENSES for i in range(len(after))])
 
 
 def test_focus_is_recovered_in_a_fixed_scene(tiny_scene, tmp_path):

@@ -18,9 +18,10 @@ from nerfocus_jax import configs
 
 SCRIPT = textwrap.dedent(
   """
-  import json, sys
+  import dataclasses, json, sys
   import jax, numpy as np
-  from nerfocus_jax import configs, datasets, parallel, train_utils
+  from nerfocus_jax import configs, datasets, learned_focus, parallel
+  from nerfocus_jax import train_utils
   scene, batch = sys.argv[1], int(sys.argv[2])
   configs.parse_gin([sys.argv[3]], [f'Config.batch_size = {batch}'],
                     data_dir=scene, train_dir='/tmp/unused')
@@ -47,9 +48,70 @@ SCRIPT = textwrap.dedent(
                                  mesh=mesh)
   flat = np.concatenate([np.ravel(x) for x in
                          jax.tree.leaves(jax.device_get(state.params))])
-  print(json.dumps({'devices': mesh.devices.size, 'losses': losses,
-                    'params': flat[:2000].tolist(),
-                    'rgb': out['rgb'].ravel().tolist()}))
+  result = {'devices': mesh.devices.size, 'losses': losses,
+            'params': flat[:2000].tolist(),
+            'rgb': out['rgb'].ravel().tolist()}
+  if mesh.devices.size > 1:
+    result['sharded'] = sharded_against_replicated(config, mesh)
+  print(json.dumps(result))
+  """
+)
+
+# Run in the multi-device process: training on pixels split over the
+# devices (each holding only its images, learned focus distances included)
+# against the replicated data with the same pixels as global indices.
+SHARDED_PART = textwrap.dedent(
+  """
+  def sharded_against_replicated(config, mesh):
+    config = dataclasses.replace(config, learn_focus=True)
+    d_count = mesh.devices.size
+    full = datasets.load_dataset('train', config)
+    part = datasets.load_dataset(
+        'train', config, train_utils.sharded_image_blocks(mesh))
+    for ds in (full, part):
+      # Every other image photographed through a lens of unknown focus.
+      ds.rays.aperture[ds.image_indices % 2 == 0] = 0.2
+    model, state0, lr_fn = train_utils.create_train_state(
+        jax.random.PRNGKey(0), full, config, full.num_split_images)
+    sharded = train_utils.make_sharded_train_data(part, config, mesh)
+    replicated = parallel.replicate(
+        mesh, train_utils.make_train_data(full, config))
+    step_s = train_utils.create_train_step(model, config, lr_fn, mesh)
+    step_r = train_utils.create_train_step(model, config, lr_fn)
+    host0 = jax.device_get(state0)
+    pixels = full.height * full.width
+    per = config.batch_size // d_count
+    out = {}
+    for name in ('sharded', 'replicated'):
+      state = parallel.replicate(mesh, host0)
+      losses = []
+      for i in range(10):
+        local = train_utils.sample_sharded_indices(
+            sharded, mesh, 0, i, config.batch_size)
+        rng = parallel.replicate(mesh, jax.random.PRNGKey(i))
+        if name == 'sharded':
+          state, stats, _ = step_s(rng, state, sharded.data, local)
+        else:
+          # The same pixels as global indices: block d holds images d, d+D..
+          loc = np.asarray(local)
+          block = np.repeat(np.arange(d_count), per)
+          img = block + d_count * (loc // pixels)
+          idx = (img * pixels + loc % pixels).astype(np.int32)
+          state, stats, _ = step_r(
+              rng, state, replicated, parallel.shard_batch(mesh, idx))
+        losses.append(float(stats['loss']))
+      params = jax.device_get(state.params)
+      model_params, focus = learned_focus.split_params(params)
+      flat = np.concatenate([np.ravel(x) for x in
+                             jax.tree.leaves(model_params)])
+      out[name] = {'losses': losses, 'params': flat[:2000].tolist(),
+                   'focus': (np.asarray(focus['raw'])
+                             - host0.params['learned_focus']['raw']).tolist()}
+    out['images_loaded'] = part.size
+    out['valid'] = sharded.valid.tolist()
+    out['block_shards'] = [
+        s.data.shape[1] for s in sharded.data.images.addressable_shards]
+    return out
   """
 )
 
@@ -58,8 +120,9 @@ def _run(scene, devices, batch=64):
   env = dict(os.environ, JAX_PLATFORMS='cpu')
   env['XLA_FLAGS'] = f'--xla_force_host_platform_device_count={devices}'
   debug = os.path.join(configs.REPO_DIR, 'gin_configs', 'debug.gin')
+  script = SCRIPT.replace('\nscene, batch', SHARDED_PART + '\nscene, batch', 1)
   proc = subprocess.run(
-    [sys.executable, '-c', SCRIPT, scene, str(batch), debug],
+    [sys.executable, '-c', script, scene, str(batch), debug],
     capture_output=True,
     text=True,
     env=env,
@@ -68,7 +131,7 @@ def _run(scene, devices, batch=64):
   return proc
 
 
-def test_four_devices_match_one(tiny_scene):
+def test_four_devices_match_one_and_sharded_data_matches(tiny_scene):
   one = _run(tiny_scene, 1)
   four = _run(tiny_scene, 4)
   assert one.returncode == 0, one.stderr
@@ -79,6 +142,21 @@ def test_four_devices_match_one(tiny_scene):
   np.testing.assert_allclose(a['losses'], b['losses'], rtol=1e-4, atol=1e-6)
   np.testing.assert_allclose(a['params'], b['params'], rtol=1e-3, atol=1e-5)
   np.testing.assert_allclose(a['rgb'], b['rgb'], atol=1e-4)
+  out = b['sharded']
+  # Each device holds only its 3 of the 12 images' pixels.
+  assert out['block_shards'] == [3 * 256] * 4
+  assert out['valid'] == [3 * 256] * 4
+  sharded, replicated = out['sharded'], out['replicated']
+  np.testing.assert_allclose(sharded['losses'], replicated['losses'], 1e-5)
+  np.testing.assert_allclose(
+    sharded['params'], replicated['params'], rtol=1e-4, atol=1e-6
+  )
+  # The lens images' focus distances moved, the same way; the pinholes' not.
+  moved = np.abs(np.asarray(sharded['focus'])) > 0
+  np.testing.assert_array_equal(moved, np.arange(12) % 2 == 0)
+  np.testing.assert_allclose(
+    sharded['focus'], replicated['focus'], rtol=1e-3, atol=1e-7
+  )
 
 
 @pytest.mark.parametrize('batch', [66])
@@ -86,85 +164,6 @@ def test_indivisible_batch_is_a_clear_error(tiny_scene, batch):
   proc = _run(tiny_scene, 4, batch)
   assert proc.returncode != 0
   assert 'not divisible by the 4 devices' in proc.stderr
-
-
-SHARDED_SCRIPT = textwrap.dedent(
-  """
-  import json, sys
-  import jax, numpy as np
-  from nerfocus_jax import configs, datasets, parallel, train_utils
-  scene = sys.argv[1]
-  configs.parse_gin([sys.argv[2]], ['Config.batch_size = 64'],
-                    data_dir=scene, train_dir='/tmp/unused')
-  config = configs.load_config()
-  mesh = parallel.make_mesh()
-  d_count = mesh.devices.size
-  full = datasets.load_dataset('train', config)
-  part = datasets.load_dataset(
-      'train', config, train_utils.sharded_image_blocks(mesh))
-  model, state0, lr_fn = train_utils.create_train_state(
-      jax.random.PRNGKey(0), full, config)
-  sharded = train_utils.make_sharded_train_data(part, config, mesh)
-  replicated = parallel.replicate(
-      mesh, train_utils.make_train_data(full, config))
-  step_s = train_utils.create_train_step(model, config, lr_fn, mesh)
-  step_r = train_utils.create_train_step(model, config, lr_fn)
-  host0 = jax.device_get(state0)
-  pixels = full.height * full.width
-  per = config.batch_size // d_count
-  out = {}
-  for name in ('sharded', 'replicated'):
-    state = parallel.replicate(mesh, host0)
-    losses = []
-    for i in range(10):
-      local = train_utils.sample_sharded_indices(
-          sharded, mesh, 0, i, config.batch_size)
-      rng = parallel.replicate(mesh, jax.random.PRNGKey(i))
-      if name == 'sharded':
-        state, stats, _ = step_s(rng, state, sharded.data, local)
-      else:
-        # The same pixels as global indices: block d holds images d, d+D, ...
-        loc = np.asarray(local)
-        block = np.repeat(np.arange(d_count), per)
-        img = block + d_count * (loc // pixels)
-        idx = (img * pixels + loc % pixels).astype(np.int32)
-        state, stats, _ = step_r(
-            rng, state, replicated, parallel.shard_batch(mesh, idx))
-      losses.append(float(stats['loss']))
-    flat = np.concatenate([np.ravel(x) for x in
-                           jax.tree.leaves(jax.device_get(state.params))])
-    out[name] = {'losses': losses, 'params': flat[:2000].tolist()}
-  out['images_loaded'] = part.size
-  out['valid'] = sharded.valid.tolist()
-  out['block_shards'] = [
-      s.data.shape[1] for s in sharded.data.images.addressable_shards]
-  print(json.dumps(out))
-  """
-)
-
-
-def test_sharded_training_data_matches_replicated(tiny_scene):
-  env = dict(os.environ, JAX_PLATFORMS='cpu')
-  env['XLA_FLAGS'] = '--xla_force_host_platform_device_count=4'
-  debug = os.path.join(configs.REPO_DIR, 'gin_configs', 'debug.gin')
-  proc = subprocess.run(
-    [sys.executable, '-c', SHARDED_SCRIPT, tiny_scene, debug],
-    capture_output=True,
-    text=True,
-    env=env,
-    timeout=600,
-  )
-  assert proc.returncode == 0, proc.stderr
-  out = json.loads(proc.stdout.strip().splitlines()[-1])
-  # Each device holds only its 3 of the 12 images' pixels.
-  assert out['block_shards'] == [3 * 256] * 4
-  assert out['valid'] == [3 * 256] * 4
-  np.testing.assert_allclose(
-    out['sharded']['losses'], out['replicated']['losses'], rtol=1e-5
-  )
-  np.testing.assert_allclose(
-    out['sharded']['params'], out['replicated']['params'], rtol=1e-4, atol=1e-6
-  )
 
 
 def _free_port():
