@@ -21,7 +21,9 @@ Three runs of the same config (default: gin_configs/demo.gin) and seed:
 * ``lens_aware_learned_focus``: lens-aware training with every training
   image's focus distance unknown, learned with the scene
   (Config.learn_focus); the report adds how close the learned focus
-  distances come to the recorded ones (TRAIN_DIR/learned_focus.json).
+  distances come to the recorded ones (TRAIN_DIR/learned_focus.json);
+  ``_lr3`` and ``_lr30`` change the focus learning-rate multiplier
+  (Config.focus_lr_mult, default 10).
 
 --data_dir picks another defocused variant of the demo scene (made by
 tools/make_scene.py --train_lens random --eval_from data/demo_blender, so it
@@ -60,6 +62,14 @@ RUNS = {
   'lens_aware_b64': (True, ['Config.batch_size = 64']),
   'lens_aware_b1024': (True, ['Config.batch_size = 1024']),
   'lens_aware_learned_focus': (True, ['Config.learn_focus = True']),
+  'lens_aware_learned_focus_lr3': (
+    True,
+    ['Config.learn_focus = True', 'Config.focus_lr_mult = 3.0'],
+  ),
+  'lens_aware_learned_focus_lr30': (
+    True,
+    ['Config.learn_focus = True', 'Config.focus_lr_mult = 30.0'],
+  ),
   'pinhole': (True, ['Config.use_image_lens = False']),
   'all_in_focus': (False, []),
 }
