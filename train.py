@@ -80,7 +80,11 @@ def _record_timing(train_dir, from_step, to_step, seconds):
 
 
 def _write_learned_focus(params, dataset, config):
-  """Writes TRAIN_DIR/learned_focus.json and prints the comparison."""
+  """Writes TRAIN_DIR/learned_focus.json and prints the comparison.
+
+  It covers the training images this process loaded (all of them, unless a
+  multi-process run shards them).
+  """
   _, focus_params = learned_focus.split_params(params)
   result = learned_focus.report(
     jax.device_get(focus_params),

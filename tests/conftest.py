@@ -3,6 +3,7 @@
 import os
 import sys
 
+import jax
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -13,6 +14,23 @@ from nerfocus_jax import configs  # noqa: E402
 from nerfocus_jax import models  # noqa: E402, F401  (registers gin configurables)
 
 DEBUG_GIN = os.path.join(configs.REPO_DIR, 'gin_configs', 'debug.gin')
+
+
+@pytest.fixture(scope='session', autouse=True)
+def compilation_cache(tmp_path_factory):
+  """One persistent XLA compilation cache for the session.
+
+  The suite compiles the same debug-model programs many times, in this
+  process and in the train.py / eval.py / render.py subprocesses (which
+  inherit the environment variable); later compiles load them from the
+  cache. A cache the caller already set is kept.
+  """
+  path = os.environ.get('JAX_COMPILATION_CACHE_DIR')
+  if not path:
+    path = str(tmp_path_factory.mktemp('jax_cache'))
+    os.environ['JAX_COMPILATION_CACHE_DIR'] = path
+  jax.config.update('jax_compilation_cache_dir', path)
+  return path
 
 
 @pytest.fixture(scope='session')
