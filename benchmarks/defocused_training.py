@@ -17,7 +17,8 @@ Three runs of the same config (default: gin_configs/demo.gin) and seed:
 * ``pinhole``: the same photos trained as pinholes
   (Config.use_image_lens = False), so the blur is baked into the scene;
 * ``all_in_focus``: the all-in-focus photos of the same scene
-  (data/demo_blender), the ceiling;
+  (data/demo_blender), the ceiling (``all_in_focus_b1024``: at 1024 pixels
+  per step, lens_aware_b1024's ceiling);
 * ``lens_aware_learned_focus``: lens-aware training with every training
   image's focus distance unknown, learned with the scene
   (Config.learn_focus); the report adds how close the learned focus
@@ -72,6 +73,7 @@ RUNS = {
   ),
   'pinhole': (True, ['Config.use_image_lens = False']),
   'all_in_focus': (False, []),
+  'all_in_focus_b1024': (False, ['Config.batch_size = 1024']),
 }
 FOCUS_SUMMARY = (
   'num_compared',
@@ -197,7 +199,7 @@ def main():
     print(results[-1], flush=True)
   by_run = {r['run']: r for r in results}
   gaps = {}
-  for name in by_run.keys() - {'pinhole', 'all_in_focus'}:
+  for name in (n for n in by_run if n.startswith('lens_aware')):
     if 'pinhole' in by_run:
       gaps[f'{name}_minus_pinhole_db'] = (
         by_run[name]['psnr'] - by_run['pinhole']['psnr']
@@ -206,6 +208,11 @@ def main():
       gaps[f'all_in_focus_minus_{name}_db'] = (
         by_run['all_in_focus']['psnr'] - by_run[name]['psnr']
       )
+  if {'lens_aware_b1024', 'all_in_focus_b1024'} <= by_run.keys():
+    # The ceiling at equal settings (1024 pixels per step).
+    gaps['all_in_focus_b1024_minus_lens_aware_b1024_db'] = (
+      by_run['all_in_focus_b1024']['psnr'] - by_run['lens_aware_b1024']['psnr']
+    )
   gaps = dict(sorted(gaps.items()))
   info = utils.load_json(os.path.join(data_dir, 'scene_info.json'))
   meta = utils.load_json(os.path.join(data_dir, 'transforms_train.json'))
