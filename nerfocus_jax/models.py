@@ -242,7 +242,10 @@ def construct_model(
     lambda x: jnp.asarray(x).reshape(-1, x.shape[-1])[:2], rays
   )
   init_rng, sample_rng = jax.random.split(rng)
-  variables = model.init(init_rng, sample_rng, example, jnp.ones((1, 1)))
+  # Jitted, the initialisation compiles once (about a second) instead of
+  # dispatching every op of a first trace (several seconds per process).
+  init = model.init if config.disable_jit else jax.jit(model.init)
+  variables = init(init_rng, sample_rng, example, jnp.ones((1, 1)))
   return model, variables
 
 

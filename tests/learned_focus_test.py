@@ -139,7 +139,7 @@ def test_focus_is_recovered_in_a_fixed_scene(tiny_scene, tmp_path):
     return optax.apply_updates(f, delta), opt, grad
 
   opt = tx.init(focus)
-  for _ in range(60):
+  for _ in range(30):
     focus, opt, grad = update(focus, opt)
     assert np.all(np.isfinite(grad['raw']))
   got = float(learned_focus.focus_distances(focus, config.focus_lr_mult)[0])

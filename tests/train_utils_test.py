@@ -141,9 +141,14 @@ def test_split_pinhole_rays_render_like_the_ray(debug_config):
   rays = rays.replace(aperture=jnp.zeros_like(rays.aperture))
   split = train_utils.split_rays_aperture(jax.random.PRNGKey(0), rays, 3)
   assert split.origins.shape == (6, 3, 3) and split.near.shape == (6, 3, 1)
-  params = {'params': state.params}
-  one = model.apply(params, None, rays, jnp.ones(()))[-1]['rgb']
-  many = model.apply(params, None, split, jnp.ones(()))[-1]['rgb']
+
+  @jax.jit
+  def render_both(params, rays, split):
+    one = model.apply(params, None, rays, jnp.ones(()))[-1]['rgb']
+    many = model.apply(params, None, split, jnp.ones(()))[-1]['rgb']
+    return one, many
+
+  one, many = render_both({'params': state.params}, rays, split)
   np.testing.assert_allclose(many.mean(axis=-2), one, atol=1e-5)
 
 
