@@ -509,6 +509,24 @@ def test_llff_lens_json_scaled_per_image(tmp_path):
   np.testing.assert_allclose(train.rays.aperture[other], 0.0)
 
 
+def test_llff_lens_json_unknown_focus(tmp_path):
+  """A lens without focus_distance: an error, unless it is to be learned."""
+  _write_llff(tmp_path, full_hw=(H, W), defocus=False)
+  with open(os.path.join(tmp_path, 'lens.json'), 'w') as f:
+    json.dump({'img_001.png': {'aperture': 0.1, 'focus_distance': None}}, f)
+  with pytest.raises(datasets.DataError, match='img_001.png') as err:
+    datasets.load_dataset('train', _config(tmp_path, dataset_loader='llff'))
+  assert 'Config.learn_focus' in str(err.value)
+  train = datasets.load_dataset(
+    'train', _config(tmp_path, dataset_loader='llff', learn_focus=True)
+  )
+  row = train.names.index('img_001.png')
+  assert np.isnan(train.lens_focus_dists[row])
+  assert train.rays.aperture[row].max() > 0
+  # The placeholder focus the train step replaces is finite (the far bound).
+  np.testing.assert_allclose(train.rays.focus_dist[row], train.far)
+
+
 def test_llff_lens_json_unknown_image(tmp_path):
   _write_llff(tmp_path, full_hw=(H, W), defocus=False)
   with open(os.path.join(tmp_path, 'lens.json'), 'w') as f:
