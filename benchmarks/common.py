@@ -1,6 +1,5 @@
 """Helpers shared by the benchmark scripts: training runs, loading, timing."""
 
-import json
 import os
 import platform
 import subprocess
@@ -12,6 +11,8 @@ import jax
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(REPO, 'benchmarks', 'results')
 sys.path.insert(0, REPO)
+
+from nerfocus_jax import utils  # noqa: E402
 
 
 def machine(in_process: bool = False) -> str:
@@ -62,8 +63,7 @@ def finished_eval(train_dir, step):
   path = os.path.join(train_dir, 'eval', 'metrics.json')
   if not os.path.isfile(path):
     return None
-  with open(path) as f:
-    metrics = json.load(f)
+  metrics = utils.load_json(path)
   if metrics['step'] != step or 'defocus' not in metrics:
     return None
   return metrics
@@ -80,5 +80,4 @@ def run_eval(gin_files, bindings, data_dir, train_dir, defocus=False):
   subprocess.run(
     cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
   )
-  with open(os.path.join(train_dir, 'eval', 'metrics.json')) as f:
-    return json.load(f)
+  return utils.load_json(os.path.join(train_dir, 'eval', 'metrics.json'))

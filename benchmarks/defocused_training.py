@@ -49,6 +49,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common  # noqa: E402
 
 from nerfocus_jax import configs  # noqa: E402
+from nerfocus_jax import learned_focus  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
 DEFOCUSED_DIR = os.path.join(configs.REPO_DIR, 'data', 'demo_blender_defocused')
@@ -75,15 +76,6 @@ RUNS = {
   'all_in_focus': (False, []),
   'all_in_focus_b1024': (False, ['Config.batch_size = 1024']),
 }
-FOCUS_SUMMARY = (
-  'num_compared',
-  'initial_focus_distance',
-  'mean_rel_error',
-  'median_rel_error',
-  'initial_mean_rel_error',
-  'mean_coc_error_px',
-  'initial_mean_coc_error_px',
-)
 
 
 def plot(results, work_dir, out_path, data_dir):
@@ -175,11 +167,12 @@ def main():
     timing = utils.load_json(os.path.join(train_dir, 'timing.json'))
     with open(os.path.join(args.work_dir, name + '.log')) as f:
       devices = re.findall(r'rays on (\d+) device', f.read())
-    focus_path = os.path.join(train_dir, 'learned_focus.json')
+    # A learned-focus run's summary (its report without the per-image list).
+    focus_path = os.path.join(train_dir, learned_focus.REPORT_FILE)
     focus = None
     if os.path.isfile(focus_path):
-      report = utils.load_json(focus_path)
-      focus = {k: report[k] for k in FOCUS_SUMMARY if k in report}
+      focus = utils.load_json(focus_path)
+      del focus['images']
     results.append(
       {
         'run': name,

@@ -124,19 +124,18 @@ def report(
   if true_focus is None:
     true_focus = np.full(n, np.nan)
   true_focus = np.asarray(true_focus, np.float64)
-  images = []
-  for i in range(n):
-    known = bool(np.isfinite(true_focus[i]) and apertures[i] > 0)
-    images.append(
-      {
-        'name': names[i],
-        'aperture': float(apertures[i]),
-        'learned_focus_distance': float(learned[i]),
-        'recorded_focus_distance': float(true_focus[i]) if known else None,
-      }
-    )
-  out = {'initial_focus_distance': start, 'images': images}
+  # The images with a lens and a recorded focus.
   mask = np.isfinite(true_focus) & (apertures > 0)
+  images = [
+    {
+      'name': names[i],
+      'aperture': float(apertures[i]),
+      'learned_focus_distance': float(learned[i]),
+      'recorded_focus_distance': float(true_focus[i]) if mask[i] else None,
+    }
+    for i in range(n)
+  ]
+  out = {'initial_focus_distance': start, 'images': images}
   out['num_compared'] = int(mask.sum())
   if mask.any():
     truth, got, a = true_focus[mask], learned[mask], apertures[mask]

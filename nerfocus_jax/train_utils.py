@@ -32,8 +32,8 @@ class TrainData:
     images: [K, P, 3] the target colours under each of the K blur kernels.
     radius_scales: [K] cone-radius factor of each kernel.
     kernel_logits: [K] log-probabilities of the kernels.
-    image_ids: [P] int32 index of each pixel's image in the training split
-      (for Config.learn_focus), or None.
+    image_ids: [P] int32 index of each pixel's image in the training split,
+      with Config.learn_focus; else None.
   """
 
   rays: utils.Rays
@@ -57,7 +57,7 @@ def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
   Args:
     dataset: a datasets.Dataset of the train split, with blurred_images
       [K, N, H, W, 3] and kernel_variances [K].
-    config: supplies blur_kernel_probs.
+    config: supplies blur_kernel_probs and learn_focus.
 
   Returns:
     TrainData of numpy arrays (put it on the device with jax.device_put).
@@ -69,8 +69,10 @@ def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
   scales = np.asarray(
     lens.radius_scale_from_kernel_variance(dataset.kernel_variances)
   )
-  pixels = dataset.height * dataset.width
-  image_ids = np.repeat(np.asarray(dataset.image_indices, np.int32), pixels)
+  image_ids = None
+  if config.learn_focus:
+    pixels = dataset.height * dataset.width
+    image_ids = np.repeat(np.asarray(dataset.image_indices, np.int32), pixels)
   return TrainData(
     rays=rays,
     images=images,
@@ -132,7 +134,8 @@ def make_sharded_train_data(
     pix = np.concatenate([pix, np.full(per_block - pix.size, pix[0])])
     ray_blocks[d] = jax.tree.map(lambda x, p=pix: x[p], host.rays)
     image_blocks[d] = host.images[:, pix]
-    id_blocks[d] = host.image_ids[pix]
+    if host.image_ids is not None:
+      id_blocks[d] = host.image_ids[pix]
   rays = jax.tree.map(
     lambda *leaves: parallel.assemble_blocks(
       mesh, dict(zip(ray_blocks, leaves, strict=True))
@@ -150,13 +153,16 @@ def make_sharded_train_data(
     * pixels
   )
   small = parallel.replicate(mesh, (host.radius_scales, host.kernel_logits))
+  image_ids = None
+  if id_blocks:
+    image_ids = parallel.assemble_blocks(mesh, id_blocks)
   return ShardedTrainData(
     data=TrainData(
       rays=rays,
       images=images,
       radius_scales=small[0],
       kernel_logits=small[1],
-      image_ids=parallel.assemble_blocks(mesh, id_blocks),
+      image_ids=image_ids,
     ),
     valid=valid,
   )

@@ -16,44 +16,12 @@ import pytest
 
 from nerfocus_jax import configs
 
-SCRIPT = textwrap.dedent(
+IMPORTS = textwrap.dedent(
   """
   import dataclasses, json, sys
   import jax, numpy as np
   from nerfocus_jax import configs, datasets, learned_focus, parallel
   from nerfocus_jax import train_utils
-  scene, batch = sys.argv[1], int(sys.argv[2])
-  configs.parse_gin([sys.argv[3]], [f'Config.batch_size = {batch}'],
-                    data_dir=scene, train_dir='/tmp/unused')
-  config = configs.load_config()
-  mesh = parallel.make_mesh()
-  parallel.check_batch_size(config.batch_size, mesh, 'Config.batch_size')
-  train = datasets.load_dataset('train', config)
-  model, state, lr_fn = train_utils.create_train_state(
-      jax.random.PRNGKey(0), train, config)
-  state = parallel.replicate(mesh, state)
-  data = parallel.replicate(mesh, train_utils.make_train_data(train, config))
-  step = train_utils.create_train_step(model, config, lr_fn)
-  losses = []
-  for i in range(10):
-    idx = np.random.default_rng([0, i]).integers(
-        0, data.rays.origins.shape[0], config.batch_size, np.int32)
-    rng = parallel.replicate(mesh, jax.random.PRNGKey(i))
-    state, stats, _ = step(rng, state, data, parallel.shard_batch(mesh, idx))
-    losses.append(float(stats['loss']))
-  render_fn = train_utils.create_render_fn(model, config)
-  test = datasets.load_dataset('test', config)
-  rays = jax.tree.map(lambda x: x[0], test.rays)
-  out = train_utils.render_image(render_fn, state.params, rays, 100,
-                                 mesh=mesh)
-  flat = np.concatenate([np.ravel(x) for x in
-                         jax.tree.leaves(jax.device_get(state.params))])
-  result = {'devices': mesh.devices.size, 'losses': losses,
-            'params': flat[:2000].tolist(),
-            'rgb': out['rgb'].ravel().tolist()}
-  if mesh.devices.size > 1:
-    result['sharded'] = sharded_against_replicated(config, mesh)
-  print(json.dumps(result))
   """
 )
 
@@ -116,13 +84,52 @@ SHARDED_PART = textwrap.dedent(
 )
 
 
+MAIN = textwrap.dedent(
+  """
+  scene, batch = sys.argv[1], int(sys.argv[2])
+  configs.parse_gin([sys.argv[3]], [f'Config.batch_size = {batch}'],
+                    data_dir=scene, train_dir='/tmp/unused')
+  config = configs.load_config()
+  mesh = parallel.make_mesh()
+  parallel.check_batch_size(config.batch_size, mesh, 'Config.batch_size')
+  train = datasets.load_dataset('train', config)
+  model, state, lr_fn = train_utils.create_train_state(
+      jax.random.PRNGKey(0), train, config)
+  state = parallel.replicate(mesh, state)
+  data = parallel.replicate(mesh, train_utils.make_train_data(train, config))
+  step = train_utils.create_train_step(model, config, lr_fn)
+  losses = []
+  for i in range(10):
+    idx = np.random.default_rng([0, i]).integers(
+        0, data.rays.origins.shape[0], config.batch_size, np.int32)
+    rng = parallel.replicate(mesh, jax.random.PRNGKey(i))
+    state, stats, _ = step(rng, state, data, parallel.shard_batch(mesh, idx))
+    losses.append(float(stats['loss']))
+  render_fn = train_utils.create_render_fn(model, config)
+  test = datasets.load_dataset('test', config)
+  rays = jax.tree.map(lambda x: x[0], test.rays)
+  out = train_utils.render_image(render_fn, state.params, rays, 100,
+                                 mesh=mesh)
+  flat = np.concatenate([np.ravel(x) for x in
+                         jax.tree.leaves(jax.device_get(state.params))])
+  result = {'devices': mesh.devices.size, 'losses': losses,
+            'params': flat[:2000].tolist(),
+            'rgb': out['rgb'].ravel().tolist()}
+  if mesh.devices.size > 1:
+    result['sharded'] = sharded_against_replicated(config, mesh)
+  print(json.dumps(result))
+  """
+)
+
+SCRIPT = IMPORTS + SHARDED_PART + MAIN
+
+
 def _run(scene, devices, batch=64):
   env = dict(os.environ, JAX_PLATFORMS='cpu')
   env['XLA_FLAGS'] = f'--xla_force_host_platform_device_count={devices}'
   debug = os.path.join(configs.REPO_DIR, 'gin_configs', 'debug.gin')
-  script = SCRIPT.replace('\nscene, batch', SHARDED_PART + '\nscene, batch', 1)
   proc = subprocess.run(
-    [sys.executable, '-c', script, scene, str(batch), debug],
+    [sys.executable, '-c', SCRIPT, scene, str(batch), debug],
     capture_output=True,
     text=True,
     env=env,
