@@ -6,6 +6,18 @@ ray directions are NOT normalised: a pixel's camera-space direction is
 ((x + 0.5 - cx) / fx, -(y + 0.5 - cy) / fy, -1) at the pixel centre, so the
 ray parameter t is the depth along the optical axis.
 
+Real cameras (COLMAP, nerfstudio / instant-ngp transforms.json) have their own
+fx, fy, cx, cy per image and may have OPENCV radial-tangential lens
+distortion (k1, k2, p1, p2, k3). Rays then go through the undistorted
+normalised coordinates of each pixel centre (radial_tangential_undistort).
+
+The base cone radius with fx != fy (non-square pixels) or distortion: a
+pixel's footprint at t = 1 is a dx x dy parallelogram, with dx and dy the
+distances to the x- and y-neighbour's direction; the isotropic cone takes
+r0 = sqrt(dx * dy) * 2 / sqrt(12), the geometric mean, which keeps the
+footprint's area (the determinant of its covariance). With square pixels
+and no distortion dx = dy = 1 / f and this is mip-NeRF's r0 = dx * 2 / sqrt(12).
+
 Like multinerf's camera_utils, functions that run both in the data loader and
 under jit take an `xnp` argument (numpy or jax.numpy).
 """
@@ -21,6 +33,9 @@ Array = Union[np.ndarray, jax.Array]
 
 # OpenCV (x right, y down, z forward) to OpenGL/NeRF (x right, y up, z back).
 _CV_TO_GL = np.diag(np.array([1.0, -1.0, -1.0]))
+# Distortion coefficients, in this order, of the OPENCV model (k3 last, as
+# nerfstudio's FULL radial term; COLMAP's OPENCV has k3 = 0).
+DISTORTION_KEYS = ('k1', 'k2', 'p1', 'p2', 'k3')
 
 
 def _normalize(x: np.ndarray) -> np.ndarray:
@@ -69,6 +84,108 @@ def get_pixtocam(
   )
 
 
+def intrinsics_to_pixtocams(
+  fx: Array, fy: Array, cx: Array, cy: Array, xnp: types.ModuleType = np
+) -> Array:
+  """Inverse intrinsic matrices of (batches of) pinhole cameras.
+
+  Args:
+    fx: [...] focal lengths along x, pixels.
+    fy: [...] focal lengths along y, pixels.
+    cx: [...] principal points x, pixels (pixel centres at x + 0.5).
+    cy: [...] principal points y, pixels.
+    xnp: numpy or jax.numpy.
+
+  Returns:
+    [..., 3, 3] inverse of K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], in
+    closed form (exact where K is diagonal up to cx, cy).
+  """
+  fx, fy, cx, cy = xnp.broadcast_arrays(
+    *(xnp.asarray(v) for v in (fx, fy, cx, cy))
+  )
+  zero, one = xnp.zeros_like(fx), xnp.ones_like(fx)
+  rows = [
+    xnp.stack([1.0 / fx, zero, -cx / fx], -1),
+    xnp.stack([zero, 1.0 / fy, -cy / fy], -1),
+    xnp.stack([zero, zero, one], -1),
+  ]
+  return xnp.stack(rows, -2)
+
+
+def radial_tangential_distort(
+  x: Array, y: Array, distortion: Array, xnp: types.ModuleType = np
+) -> tuple[Array, Array]:
+  """The OPENCV lens distortion of normalised camera coordinates.
+
+  With r^2 = x^2 + y^2 and radial = 1 + k1 r^2 + k2 r^4 + k3 r^6 (OpenCV,
+  COLMAP's OPENCV model with k3 = 0):
+    x_d = x radial + 2 p1 x y + p2 (r^2 + 2 x^2),
+    y_d = y radial + p1 (r^2 + 2 y^2) + 2 p2 x y.
+
+  Args:
+    x: [...] undistorted x / z (OpenCV camera frame: x right, y down).
+    y: [...] undistorted y / z.
+    distortion: [..., 5] (k1, k2, p1, p2, k3), broadcast against x.
+    xnp: numpy or jax.numpy.
+
+  Returns:
+    x_d, y_d: [...] distorted normalised coordinates.
+  """
+  k1, k2, p1, p2, k3 = (distortion[..., i] for i in range(5))
+  r2 = x * x + y * y
+  radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+  x_d = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+  y_d = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+  del xnp  # Only arithmetic: the same code serves numpy and jax.numpy.
+  return x_d, y_d
+
+
+def radial_tangential_undistort(
+  x_d: Array,
+  y_d: Array,
+  distortion: Array,
+  num_iters: int = 10,
+  xnp: types.ModuleType = np,
+) -> tuple[Array, Array]:
+  """Inverts radial_tangential_distort by Newton's method.
+
+  Starts at the distorted point and takes num_iters Newton steps on the 2x2
+  system distort(x, y) = (x_d, y_d), with the analytic Jacobian (multinerf's
+  _radial_and_tangential_undistort does the same). A singular Jacobian (far
+  outside the calibrated field) stops the step there instead of dividing by 0.
+
+  Args:
+    x_d: [...] distorted x / z.
+    y_d: [...] distorted y / z.
+    distortion: [..., 5] (k1, k2, p1, p2, k3), broadcast against x_d.
+    num_iters: Newton steps (static).
+    xnp: numpy or jax.numpy.
+
+  Returns:
+    x, y: [...] undistorted normalised coordinates.
+  """
+  k1, k2, p1, p2, k3 = (distortion[..., i] for i in range(5))
+  x, y = x_d, y_d
+  for _ in range(num_iters):
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    # d radial / d (r^2).
+    d_radial = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3)
+    fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - x_d
+    fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - y_d
+    fx_x = radial + 2.0 * x * x * d_radial + 2.0 * p1 * y + 6.0 * p2 * x
+    fx_y = 2.0 * x * y * d_radial + 2.0 * p1 * x + 2.0 * p2 * y
+    fy_x = 2.0 * x * y * d_radial + 2.0 * p1 * x + 2.0 * p2 * y
+    fy_y = radial + 2.0 * y * y * d_radial + 6.0 * p1 * y + 2.0 * p2 * x
+    det = fx_x * fy_y - fx_y * fy_x
+    ok = xnp.abs(det) > np.finfo(np.float32).eps
+    # Guarded division: where the Jacobian is singular keep the estimate.
+    safe_det = xnp.where(ok, det, 1.0)
+    x = x - xnp.where(ok, (fx * fy_y - fy * fx_y) / safe_det, 0.0)
+    y = y - xnp.where(ok, (fy * fx_x - fx * fy_x) / safe_det, 0.0)
+  return x, y
+
+
 def pixel_coordinates(
   width: int, height: int, xnp: types.ModuleType = np
 ) -> tuple[Array, Array]:
@@ -96,17 +213,22 @@ def pixels_to_rays(
   camtoworlds: Array,
   xnp: types.ModuleType = np,
   return_camera_dirs: bool = False,
+  distortion: Optional[Array] = None,
 ) -> tuple[Array, ...]:
   """Casts one ray through the centre of each pixel.
 
   Args:
     pix_x_int: [...] integer pixel columns.
     pix_y_int: [...] integer pixel rows.
-    pixtocams: [..., 3, 3] (or [3, 3]) inverse intrinsics, see get_pixtocam.
+    pixtocams: [..., 3, 3] (or [3, 3]) inverse intrinsics, see get_pixtocam
+      and intrinsics_to_pixtocams.
     camtoworlds: [..., 3, 4] (or [3, 4]) camera-to-world matrices, NeRF
       convention.
     xnp: numpy or jax.numpy.
     return_camera_dirs: also return the camera-space directions.
+    distortion: optional [..., 5] OPENCV coefficients (k1, k2, p1, p2, k3)
+      of each ray's camera: the pixel's normalised coordinates are
+      undistorted before they become a direction. None: no distortion.
 
   Returns:
     origins: [..., 3] ray origins (the camera centres), world units.
@@ -114,8 +236,10 @@ def pixels_to_rays(
       camera-space z component is -1, so t is the depth along the optical
       axis.
     viewdirs: [..., 3] unit directions.
-    radii: [..., 1] mip-NeRF base cone radius at t = 1: dx * 2 / sqrt(12),
-      with dx the distance to the x-neighbour's direction.
+    radii: [..., 1] base cone radius at t = 1: sqrt(dx * dy) * 2 / sqrt(12),
+      with dx, dy the distances to the x- and y-neighbour's directions (the
+      module docstring says why; mip-NeRF's dx * 2 / sqrt(12) for square
+      pixels).
     camera_dirs: [..., 3] camera-space directions (only if
       return_camera_dirs).
   """
@@ -127,20 +251,34 @@ def pixels_to_rays(
 
   x = xnp.broadcast_to(pix_x_int, batch_shape).astype(xnp.float32)
   y = xnp.broadcast_to(pix_y_int, batch_shape).astype(xnp.float32)
-  # Stack this pixel with its x-neighbour so both go through one matmul.
-  pixel_dirs = xnp.stack([pix_to_dir(x, y), pix_to_dir(x + 1.0, y)], axis=0)
+  # Stack this pixel with its x- and y-neighbours so all go through one
+  # matmul.
+  pixel_dirs = xnp.stack(
+    [pix_to_dir(x, y), pix_to_dir(x + 1.0, y), pix_to_dir(x, y + 1.0)],
+    axis=0,
+  )
   pixtocams = xnp.asarray(pixtocams, dtype=xnp.float32)
   camtoworlds = xnp.asarray(camtoworlds, dtype=xnp.float32)
   camera_dirs = (pixtocams @ pixel_dirs[..., None])[..., 0]
+  if distortion is not None:
+    # The pixel grid samples the distorted image: undistort its normalised
+    # coordinates (z = 1 here, K has a unit last row).
+    dist = xnp.asarray(distortion, dtype=xnp.float32)
+    x_u, y_u = radial_tangential_undistort(
+      camera_dirs[..., 0], camera_dirs[..., 1], dist, xnp=xnp
+    )
+    camera_dirs = xnp.stack([x_u, y_u, camera_dirs[..., 2]], axis=-1)
   # OpenCV to OpenGL: the z component becomes -1 (K has a unit last row).
   camera_dirs = camera_dirs @ xnp.asarray(_CV_TO_GL, dtype=xnp.float32)
-  directions_both = (camtoworlds[..., :3, :3] @ camera_dirs[..., None])[..., 0]
-  directions, directions_dx = directions_both[0], directions_both[1]
+  directions_all = (camtoworlds[..., :3, :3] @ camera_dirs[..., None])[..., 0]
+  directions = directions_all[0]
   origins = xnp.broadcast_to(camtoworlds[..., :3, -1], directions.shape)
   viewdirs = directions / xnp.linalg.norm(directions, axis=-1, keepdims=True)
-  dx = xnp.linalg.norm(directions - directions_dx, axis=-1)
-  # Cone radius whose variance matches the pixel's box (mip-NeRF Sec. 3.1).
-  radii = dx[..., None] * 2 / np.sqrt(12)
+  dx = xnp.linalg.norm(directions - directions_all[1], axis=-1)
+  dy = xnp.linalg.norm(directions - directions_all[2], axis=-1)
+  # Cone radius whose variance matches the pixel's box (mip-NeRF Sec. 3.1),
+  # isotropic through the geometric mean of the two pixel spacings.
+  radii = xnp.sqrt(dx * dy)[..., None] * 2 / np.sqrt(12)
   if return_camera_dirs:
     return origins, directions, viewdirs, radii, camera_dirs[0]
   return origins, directions, viewdirs, radii
@@ -152,28 +290,43 @@ def image_rays(
   width: int,
   height: int,
   xnp: types.ModuleType = np,
+  pixtocams: Optional[Array] = None,
+  distortion: Optional[Array] = None,
 ) -> tuple[Array, Array, Array, Array]:
   """Rays through every pixel of a batch of cameras.
 
   Args:
     camtoworlds: [N, 3, 4] camera-to-world matrices.
-    focal: focal length, pixels.
+    focal: focal length, pixels (a centred camera with square pixels; unused
+      where pixtocams is given).
     width: image width, pixels.
     height: image height, pixels.
     xnp: numpy or jax.numpy.
+    pixtocams: optional [3, 3] or [N, 3, 3] inverse intrinsics of each
+      camera (intrinsics_to_pixtocams), instead of focal.
+    distortion: optional [5] or [N, 5] OPENCV coefficients of each camera.
 
   Returns:
     origins, directions, viewdirs: [N, height, width, 3]; radii
     [N, height, width, 1] (see pixels_to_rays).
   """
   pix_x, pix_y = pixel_coordinates(width, height, xnp=xnp)
-  pixtocam = get_pixtocam(focal, width, height, xnp=xnp)
+  if pixtocams is None:
+    pixtocams = get_pixtocam(focal, width, height, xnp=xnp)
+  pixtocams = xnp.asarray(pixtocams)
+  if pixtocams.ndim == 3:
+    pixtocams = pixtocams[:, None, None]
+  if distortion is not None:
+    distortion = xnp.asarray(distortion)
+    if distortion.ndim == 2:
+      distortion = distortion[:, None, None]
   return pixels_to_rays(
     pix_x[None],
     pix_y[None],
-    pixtocam,
+    pixtocams,
     xnp.asarray(camtoworlds)[:, None, None],
     xnp=xnp,
+    distortion=distortion,
   )
 
 

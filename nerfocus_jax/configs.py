@@ -31,11 +31,16 @@ class Config:
   """
 
   # Data.
-  dataset_loader: str = 'blender'  # 'blender' or 'llff'.
+  # 'blender', 'llff', 'transforms' (nerfstudio / instant-ngp) or 'colmap'.
+  dataset_loader: str = 'blender'
   data_dir: str = DEMO_DATA_DIR
   white_bkgd: bool = True  # Composite RGBA on white (else black).
-  factor: int = 0  # LLFF image downsampling factor (0 or 1: full size).
-  llffhold: int = 8  # LLFF: every llffhold-th image is a test image.
+  # Image downsampling factor (0 or 1: full size); LLFF, transforms and
+  # COLMAP use a shipped images_N/ copy where there is one.
+  factor: int = 0
+  # LLFF, COLMAP, transforms (without split lists): every llffhold-th image
+  # is a test image.
+  llffhold: int = 8
   use_ndc: bool = False  # LLFF forward-facing scenes: rays in NDC.
   near: float = 2.0  # Blender near bound (LLFF takes bounds from the data).
   far: float = 6.0  # Blender far bound.
@@ -110,9 +115,10 @@ class Config:
 
 def validate_config(config: Config):
   """Raises ConfigError naming the first invalid setting."""
-  if config.dataset_loader not in ('blender', 'llff'):
+  loaders = ('blender', 'llff', 'transforms', 'colmap')
+  if config.dataset_loader not in loaders:
     raise ConfigError(
-      f'Config.dataset_loader must be "blender" or "llff", got '
+      f'Config.dataset_loader must be one of {", ".join(loaders)}, got '
       f'{config.dataset_loader!r}'
     )
   sizes = tuple(config.blur_kernel_sizes)

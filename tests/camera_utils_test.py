@@ -258,3 +258,64 @@ def test_interpolate_poses_rejects_bad_input():
     camera_utils.interpolate_poses(keys, np.array([1.0, 1.0]), 4)
   with pytest.raises(ValueError, match='keyframe_c2ws'):
     camera_utils.interpolate_poses(np.eye(3), None, 4)
+
+
+def test_intrinsics_to_pixtocams_inverts_k():
+  fx, fy, cx, cy = np.array(
+    [[50.0, 40.0, 20.5, 14.0], [30.0, 33.0, 9.0, 7.5]]
+  ).T
+  pixtocams = camera_utils.intrinsics_to_pixtocams(fx, fy, cx, cy)
+  for p, args in zip(pixtocams, zip(fx, fy, cx, cy, strict=True), strict=True):
+    k = camera_utils.intrinsic_matrix(*args)
+    np.testing.assert_allclose(p @ k, np.eye(3), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+  'dist',
+  [(-0.2, 0.05, 0.0, 0.0, 0.0), (0.1, -0.02, 0.003, -0.004, 0.01), (0.0,) * 5],
+)
+def test_undistort_inverts_distort(dist):
+  rng = np.random.default_rng(0)
+  x, y = rng.uniform(-0.6, 0.6, size=(2, 200))
+  dist = np.array(dist)
+  x_d, y_d = camera_utils.radial_tangential_distort(x, y, dist)
+  # An independent float64 forward model (OpenCV's formula as written).
+  k1, k2, p1, p2, k3 = dist
+  r2 = x * x + y * y
+  radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+  np.testing.assert_allclose(
+    x_d, x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), atol=1e-12
+  )
+  np.testing.assert_allclose(
+    y_d, y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y, atol=1e-12
+  )
+  x_u, y_u = camera_utils.radial_tangential_undistort(x_d, y_d, dist)
+  np.testing.assert_allclose(x_u, x, atol=1e-9)
+  np.testing.assert_allclose(y_u, y, atol=1e-9)
+  # Under jit, in float32.
+  fn = jax.jit(
+    lambda a, b, d: camera_utils.radial_tangential_undistort(a, b, d, xnp=jnp)
+  )
+  x_j, y_j = fn(
+    x_d.astype(np.float32), y_d.astype(np.float32), dist.astype(np.float32)
+  )
+  np.testing.assert_allclose(np.asarray(x_j), x, atol=1e-5)
+  np.testing.assert_allclose(np.asarray(y_j), y, atol=1e-5)
+
+
+def test_non_square_pixels_radius_is_geometric_mean():
+  fx, fy = 40.0, 25.0
+  pixtocam = camera_utils.intrinsics_to_pixtocams(fx, fy, 6.0, 4.0)
+  pix_x, pix_y = camera_utils.pixel_coordinates(12, 8)
+  _, directions, _, radii = camera_utils.pixels_to_rays(
+    pix_x, pix_y, pixtocam, np.eye(4)[:3]
+  )
+  np.testing.assert_allclose(
+    directions[..., 0], (pix_x + 0.5 - 6.0) / fx, atol=1e-6
+  )
+  np.testing.assert_allclose(
+    directions[..., 1], -(pix_y + 0.5 - 4.0) / fy, atol=1e-6
+  )
+  np.testing.assert_allclose(
+    radii, 2 / np.sqrt(12) / np.sqrt(fx * fy), rtol=1e-5
+  )

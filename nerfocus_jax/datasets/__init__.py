@@ -2,7 +2,9 @@
 
 Conventions and file layouts are fixed by shared/LENS_AND_DATA.md. base.py
 holds what every layout shares (DataError, image I/O, make_rays, Dataset,
-DefocusSet); blender.py and llff.py hold one layout each. Every problem with
+DefocusSet, the capture helpers: per-image cameras, bounds); blender.py,
+llff.py, transforms.py (nerfstudio / instant-ngp transforms.json) and
+colmap.py (COLMAP sparse models) hold one layout each. Every problem with
 the files on disk raises DataError with a one-line message naming the file
 and the problem.
 """
@@ -14,7 +16,9 @@ from typing import Optional
 
 from nerfocus_jax.datasets import base
 from nerfocus_jax.datasets import blender
+from nerfocus_jax.datasets import colmap
 from nerfocus_jax.datasets import llff
+from nerfocus_jax.datasets import transforms
 
 # The names other code uses, re-exported so that `datasets.X` keeps working
 # for every X of the former single-module datasets.py.
@@ -29,8 +33,15 @@ Blender = blender.Blender
 LLFF = llff.LLFF
 LLFF_BOUND_FACTOR = llff.LLFF_BOUND_FACTOR
 LLFF_LENS_FILE = llff.LLFF_LENS_FILE
+Transforms = transforms.Transforms
+Colmap = colmap.Colmap
 
-DATASETS: dict[str, type[Dataset]] = {'blender': Blender, 'llff': LLFF}
+DATASETS: dict[str, type[Dataset]] = {
+  'blender': Blender,
+  'llff': LLFF,
+  'transforms': Transforms,
+  'colmap': Colmap,
+}
 
 
 def _loader(config: Any) -> type[Dataset]:

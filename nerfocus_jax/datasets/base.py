@@ -160,6 +160,8 @@ def make_rays(
   ndc_near: float = NDC_NEAR,
   aperture: Any = 0.0,
   focus_dist: Any = None,
+  pixtocams: Optional[np.ndarray] = None,
+  distortion: Optional[np.ndarray] = None,
 ) -> utils.Rays:
   """Full-image rays for a batch of cameras, with the dataset's conventions.
 
@@ -176,6 +178,11 @@ def make_rays(
     aperture: scalar or [N] thin-lens aperture diameters, world units.
     focus_dist: scalar or [N] focus distances, world units; None: far (a
       placeholder while the lens is off).
+    pixtocams: optional [3, 3] or [N, 3, 3] inverse intrinsics of each
+      camera (its own fx, fy, cx, cy); None: focal, centred, square pixels.
+      Not with use_ndc.
+    distortion: optional [5] or [N, 5] OPENCV coefficients (k1, k2, p1, p2,
+      k3) of each camera (camera_utils.radial_tangential_undistort).
 
   Returns:
     Rays of float32 numpy arrays with batch shape [N, height, width].
@@ -184,8 +191,10 @@ def make_rays(
   if c2w.ndim != 3 or c2w.shape[1:] not in ((3, 4), (4, 4)):
     raise ValueError(f'camtoworlds must be [N, 3, 4], got {c2w.shape}')
   c2w = c2w[:, :3, :4]
+  if use_ndc and (pixtocams is not None or distortion is not None):
+    raise ValueError('NDC rays need a centred pinhole camera (focal only)')
   origins, directions, viewdirs, radii = camera_utils.image_rays(
-    c2w, focal, width, height
+    c2w, focal, width, height, pixtocams=pixtocams, distortion=distortion
   )
   if use_ndc:
     origins, directions = camera_utils.convert_to_ndc(
@@ -266,8 +275,17 @@ class Dataset:
     images: [N, H, W, 3] float32 in [0, 1].
     height: image height, pixels.
     width: image width, pixels.
-    focal: focal length, pixels.
-    pixtocams: [3, 3] float32 inverse intrinsics.
+    focal: focal length, pixels (loaders with per-image intrinsics: fx of
+      render_intrinsics).
+    pixtocams: [3, 3] float32 inverse intrinsics, or [N, 3, 3], one per image
+      (loaders with per-image intrinsics).
+    intrinsics: [N, 4] float32 (fx, fy, cx, cy) per image, pixels, or None
+      (one centred camera of focal length focal).
+    distortion: [N, 5] float32 OPENCV (k1, k2, p1, p2, k3) per image, or
+      None (no distortion).
+    render_intrinsics: [4] float32 (fx, fy, cx, cy) of the camera that
+      make_rays and pose_rays use for new poses (undistorted), or None
+      (focal, centred).
     camtoworlds: [N, 3, 4] float32 camera-to-world matrices (scene frame).
     near: near bound on t (NDC: 0).
     far: far bound on t (NDC: 1).
@@ -315,17 +333,33 @@ class Dataset:
     self.depths = None
     self.lens_apertures = None
     self.lens_focus_dists = None
+    self.intrinsics = None
+    self.distortion = None
+    self.render_intrinsics = None
     self._load(config)
     if not config.use_image_lens:
       self.lens_apertures = self.lens_focus_dists = None
     self.images = np.asarray(self.images, dtype=np.float32)
     self.camtoworlds = np.asarray(self.camtoworlds, dtype=np.float32)
     self.height, self.width = self.images.shape[1:3]
-    self.focal = float(self.focal)
     self.near, self.far = float(self.near), float(self.far)
-    self.pixtocams = camera_utils.get_pixtocam(
-      self.focal, self.width, self.height
-    ).astype(np.float32)
+    if self.intrinsics is None:
+      self.focal = float(self.focal)
+      self.pixtocams = camera_utils.get_pixtocam(
+        self.focal, self.width, self.height
+      ).astype(np.float32)
+    else:
+      # Per-image cameras (transforms.json, COLMAP).
+      self.intrinsics = np.asarray(self.intrinsics, np.float32)
+      if self.render_intrinsics is None:
+        self.render_intrinsics = self.intrinsics[0]
+      self.render_intrinsics = np.asarray(self.render_intrinsics, np.float32)
+      self.focal = float(self.render_intrinsics[0])
+      self.pixtocams = camera_utils.intrinsics_to_pixtocams(
+        *self.intrinsics.T.astype(np.float64)
+      ).astype(np.float32)
+      if self.distortion is not None:
+        self.distortion = np.asarray(self.distortion, np.float32)
     self.rays = self._image_rays()
     self.blur_kernel_sizes = tuple(int(s) for s in config.blur_kernel_sizes)
     self.blur_kernel_shape = config.blur_kernel_shape
@@ -364,14 +398,21 @@ class Dataset:
     that carry that lens, so training renders them defocused; the others are
     pinholes (aperture 0), as are all images with Config.use_image_lens False.
     """
+    cameras = {}
+    if self.intrinsics is not None:
+      # Each image through its own camera (intrinsics and distortion).
+      cameras = {'pixtocams': self.pixtocams, 'distortion': self.distortion}
     if self.lens_apertures is None:
-      return self.make_rays(self.camtoworlds)
+      return self.make_rays(self.camtoworlds, **cameras)
     # Unknown focus distances (learn_focus) get a placeholder the train step
     # replaces.
     known = (self.lens_apertures > 0) & np.isfinite(self.lens_focus_dists)
     focus = np.where(known, self.lens_focus_dists, self.far).astype(np.float32)
     return self.make_rays(
-      self.camtoworlds, aperture=self.lens_apertures, focus_dist=focus
+      self.camtoworlds,
+      aperture=self.lens_apertures,
+      focus_dist=focus,
+      **cameras,
     )
 
   @property
@@ -382,13 +423,21 @@ class Dataset:
   def make_rays(self, camtoworlds: np.ndarray, **lens: Any) -> utils.Rays:
     """Full-image rays for [N, 3, 4] cameras with this dataset's settings.
 
+    New poses get the render camera (render_intrinsics, no distortion) where
+    the loader has per-image intrinsics.
+
     Args:
       camtoworlds: [N, 3, 4] camera-to-world matrices, scene frame.
-      **lens: optional aperture / focus_dist (see the module's make_rays).
+      **lens: optional aperture / focus_dist (see the module's make_rays),
+        and pixtocams / distortion to override the render camera.
 
     Returns:
       Rays with batch shape [N, H, W].
     """
+    if self.render_intrinsics is not None and 'pixtocams' not in lens:
+      lens['pixtocams'] = camera_utils.intrinsics_to_pixtocams(
+        *self.render_intrinsics.astype(np.float64)
+      ).astype(np.float32)
     return make_rays(
       camtoworlds,
       self.height,
@@ -498,3 +547,225 @@ def parse_lenses(
       lens['focus_distance'], path, f'{label} focus_distance'
     )
   return apertures, focus
+
+
+# ----------------------------------------------------------------------------
+# Shared by the capture loaders (transforms.json, COLMAP): per-image cameras.
+
+# Percentiles of the sparse points' depths that bound each camera's view
+# (LLFF's imgs2poses uses the same 0.1 / 99.9), and the margins applied.
+POINT_DEPTH_PERCENTILES = (0.1, 99.9)
+NEAR_MARGIN = 0.9
+FAR_MARGIN = 1.1
+
+
+def factor_path(data_dir: str, rel_path: str, factor: int) -> tuple[str, int]:
+  """A capture file at downsampling factor: (path, downsampling left to do).
+
+  Captures ship downsampled copies beside the originals, COLMAP's and
+  nerfstudio's ns-process-data's images_2/, images_4/, ... (and masks_N/):
+  for "images/x.png" and factor N the file images_N/x.png is used where it
+  exists (nothing left to do), else images/x.png with N still to do.
+
+  Args:
+    data_dir: scene folder.
+    rel_path: the file's path relative to data_dir, as in the capture.
+    factor: Config.factor (<= 1: full size).
+
+  Returns:
+    The normalised path and the factor still to apply by area averaging.
+  """
+  path = os.path.normpath(os.path.join(data_dir, rel_path))
+  if factor <= 1:
+    return path, 1
+  rel = os.path.relpath(path, data_dir)
+  parts = rel.split(os.sep)
+  if len(parts) > 1:
+    parts[0] = f'{parts[0]}_{factor}'
+    small = os.path.join(data_dir, *parts)
+    if os.path.isfile(small):
+      return small, 1
+  return path, factor
+
+
+def load_capture_image(
+  path: str,
+  todo: int,
+  factor: int,
+  expected_size: Optional[tuple[int, int]],
+  where: str,
+  white_bkgd: bool,
+) -> np.ndarray:
+  """Loads one capture image, checks its size and downsamples it.
+
+  Args:
+    path: image file (from factor_path).
+    todo: downsampling still to do (from factor_path).
+    factor: Config.factor the capture is loaded at (>= 1).
+    expected_size: (width, height) at full size from the capture's
+      intrinsics, or None (unchecked).
+    where: the capture file and frame, for messages ('x.json: frame 3').
+    white_bkgd: composite RGBA on white (else black).
+
+  Returns:
+    [H, W, 3] float32 image at the loaded resolution.
+
+  Raises:
+    DataError: unreadable, or its size disagrees with expected_size.
+  """
+  img = load_image(path)
+  if expected_size is not None:
+    width, height = expected_size
+    # A shipped images_N/ copy has the full size divided by N, rounded
+    # either way (ffmpeg and COLMAP's image_undistorter round differently).
+    div = max(factor, 1) // todo
+    ok_w = img.shape[1] in (width // div, -(-width // div))
+    ok_h = img.shape[0] in (height // div, -(-height // div))
+    if not (ok_w and ok_h):
+      raise DataError(
+        f'{path}: image size {img.shape[1]}x{img.shape[0]} disagrees with '
+        f'the {width}x{height} camera of {where}'
+        + (f' (downsampled by {div})' if div > 1 else '')
+      )
+  return downsample(to_rgb(img, white_bkgd), todo)
+
+
+def holdout_indices(num: int, llffhold: int, split: str, where: str):
+  """Every llffhold-th image (0, llffhold, ...) is test (and val), llffhold.
+
+  Args:
+    num: number of images in the capture.
+    llffhold: Config.llffhold (>= 1).
+    split: 'train', 'val' or 'test'.
+    where: the capture, for messages.
+
+  Returns:
+    [M] int indices of the split's images.
+
+  Raises:
+    DataError: the split would be empty.
+  """
+  if llffhold < 1:
+    raise ValueError(f'Config.llffhold must be >= 1, got {llffhold}')
+  all_indices = np.arange(num)
+  i_test = all_indices[::llffhold]
+  indices = i_test if split != 'train' else np.setdiff1d(all_indices, i_test)
+  if indices.size == 0:
+    raise DataError(
+      f'{where}: the {split} split is empty ({num} images, llffhold={llffhold})'
+    )
+  return indices
+
+
+@dataclasses.dataclass
+class SceneBounds:
+  """near/far on t and an axis-aligned scene box, with how they were found.
+
+  Attributes:
+    near: near bound on t (depth along the optical axis), scene units.
+    far: far bound on t.
+    box: [2, 3] min and max corners of the scene box.
+    rule: 'points' or 'cameras'.
+  """
+
+  near: float
+  far: float
+  box: np.ndarray
+  rule: str
+
+
+def bounds_from_points(
+  c2ws: np.ndarray,
+  intrinsics: np.ndarray,
+  width: int,
+  height: int,
+  points: np.ndarray,
+) -> Optional[SceneBounds]:
+  """near/far and box from a sparse point cloud (the LLFF rule).
+
+  Each camera's depths are those of the points in front of it (depth > 0)
+  that project inside its image; its near and far are the 0.1st and 99.9th
+  percentiles of them. near = 0.9 x the smallest camera near, far = 1.1 x
+  the largest camera far. The box spans the 0.1st to 99.9th percentile of
+  the points along each axis.
+
+  Args:
+    c2ws: [N, 3, 4] camera-to-world matrices, NeRF convention (all the
+      capture's cameras, so every split gets the same bounds).
+    intrinsics: [N, 4] (fx, fy, cx, cy), pixels, at full size.
+    width: image width at full size, pixels.
+    height: image height at full size, pixels.
+    points: [P, 3] points, scene units.
+
+  Returns:
+    SceneBounds, or None where no camera sees a point.
+  """
+  points = np.asarray(points, np.float64).reshape(-1, 3)
+  if points.shape[0] == 0:
+    return None
+  lo_pct, hi_pct = POINT_DEPTH_PERCENTILES
+  nears, fars = [], []
+  for c2w, (fx, fy, cx, cy) in zip(c2ws, intrinsics, strict=True):
+    cam = (points - c2w[:3, 3]) @ c2w[:3, :3]  # World -> camera (NeRF).
+    depth = -cam[:, 2]
+    front = depth > 1e-9
+    u = cx + fx * cam[front, 0] / depth[front]
+    v = cy - fy * cam[front, 1] / depth[front]
+    inside = (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
+    seen = depth[front][inside]
+    if seen.size:
+      nears.append(np.percentile(seen, lo_pct))
+      fars.append(np.percentile(seen, hi_pct))
+  if not nears:
+    return None
+  box = np.percentile(points, [lo_pct, hi_pct], axis=0)
+  return SceneBounds(
+    near=float(NEAR_MARGIN * min(nears)),
+    far=float(FAR_MARGIN * max(fars)),
+    box=box.astype(np.float32),
+    rule='points',
+  )
+
+
+def bounds_from_cameras(c2ws: np.ndarray, where: str) -> SceneBounds:
+  """near/far and box from the cameras alone (an object-centred capture).
+
+  The scene centre c is the point nearest to every optical axis (least
+  squares); with camera distances d_i = |o_i - c| the scene is taken to be
+  the sphere of radius r = median(d_i) / 2 around c, so near = max(min(d_i)
+  - r, 0.05 min(d_i)) and far = max(d_i) + r, and the box is c +- r. For the
+  NeRF-synthetic cameras (all at distance 4 from the origin) this gives
+  near 2 and far 6, the usual Blender bounds.
+
+  Args:
+    c2ws: [N, 3, 4] camera-to-world matrices, NeRF convention.
+    where: the capture, for messages.
+
+  Returns:
+    SceneBounds.
+
+  Raises:
+    DataError: the optical axes do not meet (e.g. a forward-facing capture
+      without points): bounds cannot be derived from the cameras.
+  """
+  origins = c2ws[:, :3, 3].astype(np.float64)
+  axes = -c2ws[:, :3, 2].astype(np.float64)
+  axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+  # sum_i (I - a_i a_i^T) c = sum_i (I - a_i a_i^T) o_i.
+  proj = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
+  lhs, rhs = proj.sum(0), (proj @ origins[:, :, None]).sum(0)[:, 0]
+  eig = np.linalg.eigvalsh(lhs)
+  # Near-parallel axes leave the system (nearly) singular along them.
+  if eig[0] < 1e-2 * eig[-1]:
+    raise DataError(
+      f"{where}: the cameras' optical axes do not meet (a forward-facing "
+      'capture?), so near/far cannot come from the cameras: add a sparse '
+      'point cloud (ply_file_path / points3D)'
+    )
+  centre = np.linalg.solve(lhs, rhs)
+  dists = np.linalg.norm(origins - centre, axis=-1)
+  radius = 0.5 * float(np.median(dists))
+  near = max(float(dists.min()) - radius, 0.05 * float(dists.min()))
+  far = float(dists.max()) + radius
+  box = np.stack([centre - radius, centre + radius]).astype(np.float32)
+  return SceneBounds(near=near, far=far, box=box, rule='cameras')

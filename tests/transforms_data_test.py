@@ -1,0 +1,295 @@
+"""The transforms.json loader on files exported from a Blender-layout scene.
+
+tools/export_capture.py writes the tiny test scene's cameras and images as a
+nerfstudio / instant-ngp capture (optionally with other intrinsics and an
+OPENCV distortion resampled into the images); the loaded rays are checked
+against the Blender layout's rays and against the known distortion.
+"""
+
+import dataclasses
+import json
+import os
+import sys
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from nerfocus_jax import configs
+from nerfocus_jax import datasets
+
+sys.path.insert(0, os.path.join(configs.REPO_DIR, 'tools'))
+import export_capture  # noqa: E402
+
+DIST = (-0.08, 0.02, 0.004, -0.003)
+RAY_KEYS = ('origins', 'directions', 'viewdirs', 'radii')
+
+
+def _config(data_dir, **kwargs):
+  kwargs.setdefault('blur_kernel_sizes', (1,))
+  kwargs.setdefault('blur_kernel_probs', (1.0,))
+  return configs.Config(data_dir=str(data_dir), **kwargs)
+
+
+def _load(data_dir, split='test', **kwargs):
+  return datasets.load_dataset(
+    split, _config(data_dir, dataset_loader='transforms', **kwargs)
+  )
+
+
+def _camera_dirs(ds):
+  """[N, H, W, 3] camera-space (NeRF axes) directions of a dataset's rays."""
+  rot = ds.camtoworlds[:, None, None, :3, :3].astype(np.float64)
+  return np.einsum('nhwji,nhwj->nhwi', rot, ds.rays.directions)
+
+
+def _pixel_grid(width, height):
+  return np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+
+
+def test_rays_and_images_match_blender_layout(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out)
+  for split in ('train', 'test'):
+    blender = datasets.load_dataset(split, _config(tiny_scene))
+    ds = _load(out, split)
+    assert isinstance(ds, datasets.Transforms)
+    assert ds.names == [f'{split}_{n}' for n in blender.names]
+    for key in RAY_KEYS:
+      np.testing.assert_allclose(
+        getattr(ds.rays, key), getattr(blender.rays, key), atol=1e-5
+      )
+    np.testing.assert_allclose(ds.images, blender.images, atol=0.5 / 255)
+    np.testing.assert_allclose(ds.focal, blender.focal, rtol=1e-6)
+  # No points: near/far from the cameras (all at distance 4 from the
+  # origin, so the NeRF-synthetic bounds 2 and 6).
+  assert ds.bounds.rule == 'cameras'
+  assert ds.near == pytest.approx(2.0, abs=1e-4)
+  assert ds.far == pytest.approx(6.0, abs=1e-4)
+
+
+def test_per_frame_non_square_off_centre_intrinsics(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+
+  def intrinsics(i, focal, size):
+    # Per frame: fx grows, fy != fx, principal point off the centre.
+    fx = focal * (1.0 + 0.05 * i)
+    return fx, 0.8 * fx, size[0] / 2 + 1.5, size[1] / 2 - 2.25
+
+  frames = export_capture.export_transforms(
+    tiny_scene,
+    out,
+    intrinsics=intrinsics,
+    size=(20, 14),
+    per_frame=True,
+    with_extension=False,
+  )
+  ds = _load(out, 'train')
+  assert ds.images.shape[1:3] == (14, 20)
+  want = np.array([f['intrinsics'] for f in frames if f['split'] == 'train'])
+  np.testing.assert_allclose(ds.intrinsics, want, rtol=1e-6)
+  u, v = _pixel_grid(20, 14)
+  fx, fy, cx, cy = (want[:, i, None, None] for i in range(4))
+  cam = _camera_dirs(ds)
+  # The convention: ((x - cx) / fx, -(y - cy) / fy, -1) at pixel centres.
+  np.testing.assert_allclose(cam[..., 0], (u - cx) / fx, atol=1e-5)
+  np.testing.assert_allclose(cam[..., 1], -(v - cy) / fy, atol=1e-5)
+  np.testing.assert_allclose(cam[..., 2], -1.0, atol=1e-5)
+  # Pixel footprint: the geometric mean of the two pixel spacings.
+  np.testing.assert_allclose(
+    ds.rays.radii[..., 0],
+    np.broadcast_to(2 / np.sqrt(12) / np.sqrt(fx * fy), (len(want), 14, 20)),
+    rtol=1e-5,
+  )
+  # New poses (render.py) use the first image's camera, undistorted.
+  np.testing.assert_allclose(ds.render_intrinsics, want[0], rtol=1e-6)
+  one = ds.pose_rays(ds.camtoworlds[0])
+  np.testing.assert_allclose(one.directions, ds.rays.directions[0], atol=1e-6)
+
+
+def test_undistortion_matches_the_known_distortion(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out, distortion=DIST)
+  ds = _load(out, 'test')
+  np.testing.assert_allclose(ds.distortion[:, :4], np.tile(DIST, (2, 1)))
+  fx, fy, cx, cy = ds.intrinsics[0].astype(np.float64)
+  cam = _camera_dirs(ds)
+  x, y = cam[..., 0] / -cam[..., 2], cam[..., 1] / cam[..., 2]
+  # The forward distortion of each ray's direction lands on its pixel centre.
+  x_d, y_d = export_capture.distort(x, y, DIST)
+  u, v = _pixel_grid(ds.width, ds.height)
+  np.testing.assert_allclose(
+    x_d, np.broadcast_to((u - cx) / fx, x_d.shape), atol=1e-5
+  )
+  np.testing.assert_allclose(
+    y_d, np.broadcast_to((v - cy) / fy, y_d.shape), atol=1e-5
+  )
+  # Distortion moves the rays away from the pinhole ones (checks it is on).
+  pinhole = datasets.load_dataset('test', _config(tiny_scene))
+  assert np.abs(ds.rays.directions - pinhole.rays.directions).max() > 1e-3
+  # The distorted photo's colours, looked up along the undistorted rays in
+  # the pinhole photo, agree (interior pixels; bilinear resampling).
+  src = pinhole.images[0].astype(np.float64)
+  f0 = pinhole.focal
+  back = export_capture.bilinear(
+    src, ds.width / 2 + f0 * x[0], ds.height / 2 - f0 * -y[0]
+  )
+  inner = (slice(3, -3), slice(3, -3))
+  assert np.abs(back[inner] - ds.images[0][inner]).max() < 2 / 255
+
+
+def test_split_rules(tiny_scene, tmp_path):
+  # Without split lists: every llffhold-th frame in file order is test.
+  out = str(tmp_path / 'cap')
+  frames = export_capture.export_transforms(tiny_scene, out, split_lists=False)
+  test = _load(out, 'test', llffhold=4)
+  want = [f'{f["split"]}_{f["name"]}.png' for f in frames][::4]
+  assert test.names == want
+  np.testing.assert_array_equal(test.frame_indices, np.arange(0, 14, 4))
+  train = _load(out, 'train', llffhold=4)
+  assert train.size == 14 - len(want)
+  # val falls back to the test list where there is no val list.
+  out2 = str(tmp_path / 'lists')
+  export_capture.export_transforms(tiny_scene, out2)
+  assert _load(out2, 'val').names == _load(out2, 'test').names
+
+
+def test_masks_points_and_lens(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out, masks=True, num_points=400)
+  path = os.path.join(out, 'transforms.json')
+  with open(path) as f:
+    meta = json.load(f)
+  meta['frames'][0]['lens'] = {'aperture': 0.1, 'focus_distance': 3.5}
+  with open(path, 'w') as f:
+    json.dump(meta, f)
+  ds = _load(out, 'train')
+  assert ds.masks.shape == (12, 16, 16)
+  alpha = np.stack(
+    [
+      iio.imread(os.path.join(tiny_scene, 'train', f'r_{i}.png'))[..., 3]
+      for i in range(12)
+    ]
+  )
+  np.testing.assert_allclose(ds.masks, alpha / 255.0, atol=1e-6)
+  # Bounds from the points: the sphere's depths seen from distance 4.
+  assert ds.bounds.rule == 'points'
+  assert 0.9 * 3.0 <= ds.near < 3.0 and 5.0 < ds.far <= 1.1 * 5.0
+  np.testing.assert_allclose(ds.bounds.box, [[-1] * 3, [1] * 3], atol=0.6)
+  np.testing.assert_allclose(ds.lens_apertures[:2], [0.1, 0.0])
+  np.testing.assert_allclose(ds.rays.aperture[0], 0.1)
+  np.testing.assert_allclose(ds.rays.focus_dist[0], 3.5)
+
+
+def test_factor_reads_images_n(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out, downsample=2)
+  full = _load(out, 'test')
+  half = _load(out, 'test', factor=2)
+  assert half.images.shape[1:3] == (8, 8)
+  np.testing.assert_allclose(half.intrinsics, full.intrinsics / 2, rtol=1e-6)
+  # Same images as downsampling in the loader (images_2/ removed).
+  os.rename(os.path.join(out, 'images_2'), os.path.join(out, 'gone'))
+  again = _load(out, 'test', factor=2)
+  np.testing.assert_allclose(again.images, half.images, atol=1 / 255)
+  np.testing.assert_allclose(again.rays.directions, half.rays.directions)
+
+
+def _edit(out, fn):
+  path = os.path.join(out, 'transforms.json')
+  with open(path) as f:
+    meta = json.load(f)
+  fn(meta)
+  with open(path, 'w') as f:
+    json.dump(meta, f)
+  return path
+
+
+@pytest.mark.parametrize(
+  'edit, match',
+  [
+    (
+      lambda m: [m.pop(k) for k in ('fl_x', 'fl_y')],
+      r'transforms\.json: frame 0 has no intrinsics',
+    ),
+    (
+      lambda m: m.update(camera_model='OPENCV_FISHEYE'),
+      r"transforms\.json: frame 0 has camera_model 'OPENCV_FISHEYE'",
+    ),
+    (
+      lambda m: m['frames'][3].update(w=32),
+      r'train_r_3\.png: image size 16x16 disagrees with the 32x16 camera of '
+      r'.*transforms\.json frame 3',
+    ),
+    (
+      lambda m: m['train_filenames'].pop(1),
+      r'transforms\.json: frame 1 \(images/train_r_1\.png\) is in none',
+    ),
+  ],
+)
+def test_bad_input_is_one_line_error(tiny_scene, tmp_path, edit, match):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out, max_frames=4)
+  _edit(out, edit)
+  with pytest.raises(datasets.DataError, match=match) as err:
+    _load(out, 'train')
+  assert '\n' not in str(err.value)
+
+
+def test_missing_image_names_file_and_bad_model_in_pinhole(
+  tiny_scene, tmp_path
+):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(
+    tiny_scene, out, max_frames=3, with_extension=False
+  )
+  os.remove(os.path.join(out, 'images', 'train_r_2.png'))
+  with pytest.raises(datasets.DataError, match=r'train_r_2\.png: image file'):
+    _load(out, 'train')
+  path = _edit(out, lambda m: m.update(camera_model='PINHOLE', k1=0.1))
+  with pytest.raises(datasets.DataError, match='distortion coefficients'):
+    _load(out, 'test')
+  assert os.path.isfile(path)
+
+
+def test_ply_reader_binary_and_ascii(tmp_path):
+  pts = np.random.default_rng(0).normal(size=(5, 3))
+  ascii_path = str(tmp_path / 'a.ply')
+  export_capture.write_ply(ascii_path, pts)
+  np.testing.assert_allclose(
+    datasets.transforms.read_ply_points(ascii_path), pts, atol=1e-6
+  )
+  header = (
+    'ply\nformat binary_little_endian 1.0\nelement vertex 5\n'
+    'property double x\nproperty double y\nproperty double z\n'
+    'property uchar red\nproperty uchar green\nproperty uchar blue\n'
+    'end_header\n'
+  )
+  rec = np.zeros(5, dtype=[('x', '<f8'), ('y', '<f8'), ('z', '<f8'),
+                           ('r', 'u1'), ('g', 'u1'), ('b', 'u1')])  # fmt: skip
+  rec['x'], rec['y'], rec['z'] = pts.T
+  bin_path = str(tmp_path / 'b.ply')
+  with open(bin_path, 'wb') as f:
+    f.write(header.encode() + rec.tobytes())
+  np.testing.assert_allclose(datasets.transforms.read_ply_points(bin_path), pts)
+
+
+def test_transforms_gin_selects_the_loader(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out, max_frames=2)
+  import gin  # noqa: PLC0415
+
+  gin.clear_config()
+  try:
+    gin.parse_config_files_and_bindings(
+      [os.path.join(configs.REPO_DIR, 'gin_configs', 'transforms.gin')],
+      [f"Config.data_dir = '{out}'"],
+      skip_unknown=True,
+    )
+    config = dataclasses.replace(
+      configs.Config(), blur_kernel_sizes=(1,), blur_kernel_probs=(1.0,)
+    )
+  finally:
+    gin.clear_config()
+  assert config.dataset_loader == 'transforms'
+  assert datasets.load_dataset('test', config).size == 2
