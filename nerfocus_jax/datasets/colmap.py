@@ -198,8 +198,8 @@ class Colmap(base.Dataset):
     for im in images:
       if not _is_registered(im):
         raise base.DataError(
-          f'{images_file}: image {im.name} (id {im.image_id}) is not '
-          'registered (no pose): remove it from the model or re-run the '
+          f'{images_file}: image {im.name} (id {im.image_id}) is '
+          'unregistered (no pose): remove it from the model or re-run the '
           'mapper'
         )
     image_dir = os.path.join(self.data_dir, 'images')
