@@ -142,6 +142,7 @@ def main(argv):
   base_rng = jax.random.PRNGKey(config.seed)
   init_rng, base_rng = jax.random.split(base_rng)
   num_focus = dataset.num_split_images if config.learn_focus else 0
+  train_utils.configure_grid(config, dataset, write=True)
   model, state, lr_fn = train_utils.create_train_state(
     init_rng, dataset, config, num_focus
   )

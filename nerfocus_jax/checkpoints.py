@@ -30,6 +30,11 @@ _SIGNATURE_KEYS = (
   'Model.deg_view',
   'Model.coarse_net_depth',
   'Model.coarse_net_width',
+  'Grid.num_levels',
+  'Grid.log2_table_size',
+  'Grid.num_features',
+  'Grid.min_resolution',
+  'Grid.max_resolution',
 )
 
 

@@ -131,6 +131,7 @@ def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
   num_focus = 0
   if config.learn_focus:
     num_focus = checkpoints.saved_num_focus_images(config.train_dir)
+  train_utils.configure_grid(config, dataset)
   model, state, _ = train_utils.create_train_state(
     jax.random.PRNGKey(config.seed), dataset, config, num_focus
   )

@@ -1,4 +1,8 @@
-"""The NeRFocus model: mip-NeRF's MLP queried on thin-lens composite cones."""
+"""The NeRFocus model: a field queried on thin-lens composite cones.
+
+The field is mip-NeRF's MLP on integrated (or plain) positional encodings,
+or a small MLP head on a scale-aware hash grid (grid.py).
+"""
 
 from typing import Any
 from typing import Optional
@@ -9,12 +13,13 @@ import jax
 import jax.numpy as jnp
 
 from nerfocus_jax import coord
+from nerfocus_jax import grid
 from nerfocus_jax import lens
 from nerfocus_jax import render
 from nerfocus_jax import stepfun
 from nerfocus_jax import utils
 
-ENCODINGS = ('ipe', 'pe')
+ENCODINGS = ('ipe', 'pe', 'grid')
 
 
 def random_split(rng: Optional[jax.Array]):
@@ -81,13 +86,139 @@ class MLP(nn.Module):
 
 
 @gin.configurable
+class Grid(nn.Module):
+  """The hash grid's table and its read-out (grid.py holds the math).
+
+  With scene_sized (the default) train.py replaces box_center,
+  box_half_size, max_resolution and log2_table_size by values sized from
+  the scene (train_utils.configure_grid, grid.sizing_from_scene) and binds
+  them in config.gin; set scene_sized = False to use the bound ones.
+
+  Attributes:
+    num_levels: L, the number of resolutions.
+    log2_table_size: log2 of T, the most entries of one level.
+    max_log2_table_size: the cap on log2_table_size when scene sized.
+    num_features: F, features per entry.
+    min_resolution: the coarsest level's cells per box side.
+    max_resolution: the finest level's cells per box side.
+    box_center: the box's centre (world units, or NDC).
+    box_half_size: the box's half side.
+    num_multisamples: 6 (Zip-NeRF's hexagonal multisampling of each
+      frustum over the composite cone) or 1 (the frustum's mean, downweighted
+      by the covariance's RMS standard deviation).
+    scale_mult: each multisample's standard deviation as a fraction of its
+      distance from the axis (Zip-NeRF's unscented_scale_mult).
+    init_range: the table starts uniform in [-init_range, init_range].
+    scene_sized: size the box, resolution and table by the scene.
+  """
+
+  num_levels: int = 12
+  log2_table_size: int = 14
+  max_log2_table_size: int = 17
+  num_features: int = 2
+  min_resolution: int = 16
+  max_resolution: int = 256
+  box_center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+  box_half_size: float = 2.0
+  num_multisamples: int = 6
+  scale_mult: float = 0.5
+  init_range: float = 1e-4
+  scene_sized: bool = True
+
+  def setup(self):
+    """Validates the options and creates the table."""
+    if self.num_multisamples not in grid.MULTISAMPLE_COUNTS:
+      raise ValueError(
+        f'Grid.num_multisamples must be one of {grid.MULTISAMPLE_COUNTS}, '
+        f'got {self.num_multisamples}'
+      )
+    if not self.box_half_size > 0:
+      raise ValueError(
+        f'Grid.box_half_size must be > 0, got {self.box_half_size}'
+      )
+    try:
+      self.layout = grid.make_layout(
+        self.num_levels,
+        self.log2_table_size,
+        self.num_features,
+        self.min_resolution,
+        self.max_resolution,
+      )
+    except ValueError as e:
+      raise ValueError(f'Grid: {e}') from e
+    shape = (self.layout.num_entries, self.num_features)
+    self.table = self.param(
+      'table',
+      lambda key: jax.random.uniform(
+        key, shape, jnp.float32, -self.init_range, self.init_range
+      ),
+    )
+
+  def __call__(
+    self,
+    rng: Optional[jax.Array],
+    tdist: jax.Array,
+    rays: utils.Rays,
+    p0: jax.Array,
+    p1: jax.Array,
+    coc_slope: jax.Array,
+    t_focus: jax.Array,
+    gaussians: tuple[jax.Array, jax.Array],
+    lens_model: str,
+  ) -> tuple[jax.Array, jax.Array]:
+    """Features of each frustum, and the part of it inside the box.
+
+    Args:
+      rng: a PRNG key for the multisample rotations, or None.
+      tdist: [..., n + 1] interval endpoints.
+      rays: the Rays (batch shape [...]).
+      p0: [..., 1] pixel term constant part (render.cast_rays).
+      p1: [..., 1] pixel term slope.
+      coc_slope: [..., 1] defocus radius slope.
+      t_focus: [..., 1] ray parameter of the focal plane.
+      gaussians: the frustums' means [..., n, 3] and diagonal covs [..., n, 3].
+      lens_model: 'diameter_sum' or 'variance_sum'.
+
+    Returns:
+      features [..., n, L * F] and inside [..., n] in [0, 1].
+    """
+    if self.num_multisamples == 1:
+      means, covs = gaussians
+      points = means[..., None, :]
+      scales = grid.gaussian_scale(covs)[..., None]
+    else:
+      points, perp = grid.multisample(
+        rng,
+        tdist,
+        rays.origins,
+        rays.directions,
+        p0,
+        p1,
+        coc_slope,
+        t_focus,
+        lens_model,
+      )
+      scales = self.scale_mult * perp
+    return grid.encode(
+      self.table,
+      points,
+      scales,
+      self.layout,
+      jnp.asarray(self.box_center, jnp.float32),
+      self.box_half_size,
+    )
+
+
+@gin.configurable
 class Model(nn.Module):
   """Hierarchical sampling of composite cones, one shared MLP (mip-NeRF).
 
   Attributes:
     num_samples: intervals per level, coarse first (static).
-    encoding: 'ipe' (mip-NeRF, NeRFocus) or 'pe' (the NeRF baseline: the
-      frustum means through plain positional encoding).
+    encoding: 'ipe' (mip-NeRF, NeRFocus), 'pe' (the NeRF baseline: the
+      frustum means through plain positional encoding) or 'grid' (the
+      scale-aware hash grid, Grid, shared by all levels, under the MLP as a
+      small head; density is zero outside the grid's box).
     min_deg_point: lowest encoding frequency exponent.
     max_deg_point: highest encoding frequency exponent (exclusive).
     deg_view: view-direction encoding degree; 0 disables view dependence.
@@ -138,6 +269,7 @@ class Model(nn.Module):
         f'Model.num_samples must be positive, got {self.num_samples}'
       )
     self.mlp = MLP(name='mlp')
+    self.grid = Grid(name='grid') if self.encoding == 'grid' else None
     if self.coarse_net_depth > 0 and len(self.num_samples) > 1:
       self.coarse_mlp = MLP(
         net_depth=self.coarse_net_depth,
@@ -204,7 +336,22 @@ class Model(nn.Module):
         diag=True,
         lens_model=self.lens_model,
       )
-      if self.encoding == 'ipe':
+      inside = None
+      if self.encoding == 'grid':
+        grid_key, rng = random_split(rng)
+        p0, p1 = grid.pixel_terms(radii, self.ray_shape)
+        x, inside = self.grid(
+          grid_key,
+          tdist,
+          rays,
+          p0,
+          p1,
+          coc_slope,
+          t_focus,
+          (means, covs),
+          self.lens_model,
+        )
+      elif self.encoding == 'ipe':
         x = coord.integrated_pos_enc(
           means, covs, self.min_deg_point, self.max_deg_point
         )
@@ -215,6 +362,9 @@ class Model(nn.Module):
       is_coarse = level < len(self.num_samples) - 1
       mlp = self.coarse_mlp if (is_coarse and self.coarse_mlp) else self.mlp
       rgb, density = mlp(x, view_enc)
+      if inside is not None:
+        # The box bounds the scene: no density outside it.
+        density = density * inside
       out = render.volumetric_rendering(
         rgb, density, tdist, rays.directions, self.white_bkgd
       )

@@ -2,11 +2,14 @@
 
 from collections.abc import Callable
 import functools
+import os
+import sys
 from typing import Any
 from typing import Optional
 
 import flax
 from flax.training import train_state
+import gin
 import jax
 from jax.experimental import multihost_utils
 import jax.numpy as jnp
@@ -14,6 +17,7 @@ import numpy as np
 import optax
 
 from nerfocus_jax import configs
+from nerfocus_jax import grid
 from nerfocus_jax import image
 from nerfocus_jax import learned_focus
 from nerfocus_jax import lens
@@ -284,6 +288,112 @@ def create_optimizer(
     )
   )
   return optax.chain(*chain), lr_fn
+
+
+# Where train.py records the scene-sized grid (train_dir/GRID_SIZING_FILE).
+GRID_SIZING_FILE = 'grid_sizing.json'
+# The Grid settings that configure_grid binds.
+GRID_SIZED_KEYS = (
+  'box_center',
+  'box_half_size',
+  'max_resolution',
+  'log2_table_size',
+)
+
+
+def _gin_value(key: str, default: Any) -> Any:
+  """A gin binding's value, or default where it is not bound."""
+  try:
+    return gin.query_parameter(key)
+  except ValueError:
+    return default
+
+
+def configure_grid(
+  config: configs.Config, dataset: Any, write: bool = False
+) -> Optional[dict[str, Any]]:
+  """Sizes Model.encoding = 'grid' by the scene; binds the values in gin.
+
+  Call before the model is built. train.py computes the sizing from the
+  training split (grid.sizing_from_scene states the rule), writes it to
+  TRAIN_DIR/GRID_SIZING_FILE and binds Grid.box_center, box_half_size,
+  max_resolution and log2_table_size, so config.gin records them; every
+  later process of the run (resume, eval.py, render.py) reads that file, so
+  they all build the same grid whatever split they load. Nothing happens
+  for other encodings or with Grid.scene_sized = False.
+
+  Args:
+    config: the run configuration (train_dir, use_ndc).
+    dataset: the training split when write, else any split (unused then).
+    write: compute and record the sizing (train.py's process 0; other
+      processes of a multi-host run receive process 0's values).
+
+  Returns:
+    The sizing dict bound, or None.
+
+  Raises:
+    ConfigError: not write and the run directory holds no sizing.
+  """
+  if _gin_value('Model.encoding', 'ipe') != 'grid':
+    return None
+  if not _gin_value('Grid.scene_sized', True):
+    return None
+  path = os.path.join(config.train_dir, GRID_SIZING_FILE)
+  if os.path.isfile(path):
+    sizing = utils.load_json(path)
+    source = f'read from {path}'
+  elif not write:
+    raise configs.ConfigError(
+      f'{config.train_dir} holds no {GRID_SIZING_FILE} for the scene-sized '
+      'grid: run train.py first (or bind Grid.scene_sized = False)'
+    )
+  else:
+    sizing = grid.sizing_from_scene(
+      camera_centers=np.asarray(dataset.camtoworlds)[:, :3, 3],
+      camera_axes=-np.asarray(dataset.camtoworlds)[:, :3, 2],
+      near=float(dataset.near),
+      far=float(dataset.far),
+      min_radius=float(np.min(dataset.rays.radii)),
+      ray_shape=_gin_value('Model.ray_shape', 'cone'),
+      use_ndc=config.use_ndc,
+      min_resolution=_gin_value('Grid.min_resolution', 16),
+      max_log2_table_size=_gin_value('Grid.max_log2_table_size', 17),
+    )
+    if jax.process_count() > 1:
+      # Sharded loads see only this process's cameras: use process 0's.
+      flat = np.array(
+        [*sizing['box_center'], sizing['box_half_size']]
+        + [sizing['max_resolution'], sizing['log2_table_size']],
+        np.float64,
+      )
+      flat = np.asarray(multihost_utils.broadcast_one_to_all(flat))
+      sizing.update(
+        box_center=tuple(float(c) for c in flat[:3]),
+        box_half_size=float(flat[3]),
+        max_resolution=int(flat[4]),
+        log2_table_size=int(flat[5]),
+      )
+    if jax.process_index() == 0:
+      utils.save_json(path, sizing)
+    source = f'written to {path}'
+  # The parsed config is locked (finalised); these bindings are part of it.
+  with gin.unlock_config():
+    for key in GRID_SIZED_KEYS:
+      value = sizing[key]
+      gin.bind_parameter(
+        f'Grid.{key}', tuple(value) if key == 'box_center' else value
+      )
+  print(
+    'grid sized by the scene (grid.sizing_from_scene): box centre '
+    f'({", ".join(f"{c:.3g}" for c in sizing["box_center"])}), half side '
+    f'{sizing["box_half_size"]:.4g}; finest cell '
+    f'{sizing.get("cell", float("nan")):.3g} at depth '
+    f'{sizing.get("t_min", float("nan")):.3g} -> max resolution '
+    f'{sizing["max_resolution"]}; table 2^{sizing["log2_table_size"]} '
+    f'({source})',
+    file=sys.stderr,
+  )
+  return sizing
 
 
 def create_train_state(

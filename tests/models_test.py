@@ -1,13 +1,21 @@
 """Tests for models.py: shapes, A = 0 equivalence, extreme lens values."""
 
+import json
+import os
+import types
+
+import gin
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nerfocus_jax import checkpoints
+from nerfocus_jax import configs
 from nerfocus_jax import datasets
 from nerfocus_jax import models
 from nerfocus_jax import train_utils
+from nerfocus_jax import utils
 
 
 @pytest.fixture
@@ -112,3 +120,130 @@ def test_separate_coarse_mlp_has_its_own_parameters(debug_config):
   assert models.num_params(state.params['coarse_mlp']) < models.num_params(
     state.params['mlp']
   )
+
+
+_GRID_BINDINGS = (
+  "Model.encoding = 'grid'",
+  'Grid.num_levels = 3',
+  'Grid.min_resolution = 4',
+  'Grid.max_log2_table_size = 10',
+  'MLP.net_depth = 1',
+)
+
+
+def _grid_state(config, dataset, write=True):
+  train_utils.configure_grid(config, dataset, write=write)
+  return train_utils.create_train_state(jax.random.PRNGKey(0), dataset, config)
+
+
+def test_grid_trains_with_a_lens_and_subapertures(debug_config):
+  """Grid steps are finite with A > 0 rays split into sub-apertures."""
+  config = debug_config(
+    *_GRID_BINDINGS, 'Config.train_subapertures = 2', 'Config.adam_eps = 1e-15'
+  )
+  dataset = datasets.load_dataset('train', config)
+  model, state, lr_fn = _grid_state(config, dataset)
+  assert 'grid' in state.params
+  step = train_utils.create_train_step(model, config, lr_fn)
+  data = jax.device_put(train_utils.make_train_data(dataset, config))
+  data = data.replace(
+    rays=data.rays.replace(aperture=jnp.full_like(data.rays.aperture, 0.3))
+  )
+  rng = jax.random.PRNGKey(1)
+  table = np.asarray(state.params['grid']['table'])
+  for i in range(3):
+    indices = np.random.default_rng(i).integers(
+      0, data.rays.origins.shape[0], config.batch_size, np.int32
+    )
+    state, stats, rng = step(rng, state, data, indices)
+    assert int(stats['finite']) == 1 and np.isfinite(float(stats['loss']))
+  assert int(state.step) == 3
+  # The table learns (Adam with eps 1e-15 moves touched entries by ~lr).
+  assert np.abs(np.asarray(state.params['grid']['table']) - table).max() > 1e-4
+
+
+def test_grid_sizing_recorded_and_reused(debug_config):
+  config = debug_config(*_GRID_BINDINGS)
+  train = datasets.load_dataset('train', config)
+  test = datasets.load_dataset('test', config)
+  with pytest.raises(configs.ConfigError, match='grid_sizing.json'):
+    train_utils.configure_grid(config, test)
+  sizing = train_utils.configure_grid(config, train, write=True)
+  assert os.path.isfile(
+    os.path.join(config.train_dir, train_utils.GRID_SIZING_FILE)
+  )
+  assert gin.query_parameter('Grid.max_resolution') == sizing['max_resolution']
+  # eval.py and render.py load the test split and read the same sizing.
+  again = train_utils.configure_grid(config, test)
+  assert again == json.loads(json.dumps(sizing))
+  # The checkpoint signature tells the grid from the MLP.
+  grid_model, _, _ = train_utils.create_train_state(
+    jax.random.PRNGKey(0), test, config
+  )
+  a = checkpoints.model_signature(grid_model)
+  ipe = debug_config()
+  ipe_model, _, _ = train_utils.create_train_state(
+    jax.random.PRNGKey(0), test, ipe
+  )
+  b = checkpoints.model_signature(ipe_model)
+  assert a['Model.encoding'] != b['Model.encoding']
+  assert a['Grid.num_levels'] == '3' and b['Grid.num_levels'] == 'default'
+
+
+def _ndc_rays(n):
+  """Forward-facing NDC rays: origins on the z = -1 plane, s in [0, 1]."""
+  rng = np.random.default_rng(0)
+  xy = rng.uniform(-0.8, 0.8, (n, 2)).astype(np.float32)
+  origins = np.concatenate([xy, -np.ones((n, 1), np.float32)], -1)
+  directions = np.concatenate([-0.1 * xy, 2 * np.ones((n, 1))], -1)
+  directions = directions.astype(np.float32)
+  ones = np.ones((n, 1), np.float32)
+  return utils.Rays(
+    origins=origins,
+    directions=directions,
+    viewdirs=directions / np.linalg.norm(directions, axis=-1, keepdims=True),
+    radii=ones * 0.01,
+    near=ones * 0.0,
+    far=ones,
+    aperture=ones * 0.05,
+    focus_dist=ones * 3.0,
+    ndc_near=ones,
+    ndc_focal=ones * 2.0,
+  )
+
+
+def test_grid_renders_ndc_rays_with_finite_gradients(debug_config):
+  config = debug_config(
+    *_GRID_BINDINGS,
+    'Grid.scene_sized = False',
+    'Grid.box_half_size = 1.0',
+    'Grid.max_resolution = 16',
+    'Grid.log2_table_size = 10',
+    "Model.ray_shape = 'cylinder'",
+  )
+  rays = jax.tree.map(jnp.asarray, _ndc_rays(32))
+  model, state, _ = train_utils.create_train_state(
+    jax.random.PRNGKey(0), types.SimpleNamespace(rays=rays), config
+  )
+
+  @jax.jit
+  def loss_and_grad(params):
+    def loss(p):
+      outs = model.apply({'params': p}, jax.random.PRNGKey(0), rays, 1.0)
+      return jnp.mean(outs[-1]['rgb'] ** 2) + jnp.mean(outs[-1]['acc'])
+
+    return jax.value_and_grad(loss)(params)
+
+  value, grads = loss_and_grad(state.params)
+  assert np.isfinite(float(value))
+  assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grads))
+  assert float(jnp.abs(grads['grid']['table']).max()) > 0
+
+
+def test_grid_that_cannot_fit_is_a_one_line_error(debug_config):
+  config = debug_config(
+    *_GRID_BINDINGS, 'Grid.scene_sized = False', 'Grid.log2_table_size = 40'
+  )
+  test = datasets.load_dataset('test', config)
+  with pytest.raises(ValueError, match='Grid: grid log2_table_size'):
+    train_utils.create_train_state(jax.random.PRNGKey(0), test, config)
