@@ -127,6 +127,9 @@ def main(argv):
   parallel.check_batch_size(config.batch_size, mesh, 'Config.batch_size')
   is_main = jax.process_index() == 0
   os.makedirs(config.train_dir, exist_ok=True)
+  # One writer per train dir, held until this process ends; in a
+  # multi-process run process 0 holds it for all (it is the one that logs).
+  lock = cli.lock_train_dir(config.train_dir) if is_main else None
   sharded = _use_sharded_data(config)
   image_shard = train_utils.sharded_image_blocks(mesh) if sharded else None
   dataset = datasets.load_dataset('train', config, image_shard)
@@ -156,7 +159,10 @@ def main(argv):
   # Parameters and optimiser state live on every device.
   state = parallel.replicate(mesh, state)
   mgr = checkpoints.manager(config.train_dir, config.keep_checkpoints)
-  state, restored_step = checkpoints.restore_latest(mgr, state)
+  # Unreadable checkpoints are moved aside (by the lock holder only).
+  state, restored_step = checkpoints.restore_latest(
+    mgr, state, move_aside=is_main
+  )
   start_step = 0 if restored_step is None else int(state.step)
   if restored_step is not None:
     print(f'resuming from step {start_step}', file=sys.stderr)
@@ -289,6 +295,8 @@ def main(argv):
     print(f'already trained to step {start_step}', file=sys.stderr)
   mgr.close()
   writer.close()
+  if lock is not None:
+    lock.close()
   print(
     f'done: step {step}, checkpoints in {config.train_dir}', file=sys.stderr
   )

@@ -1,9 +1,13 @@
-"""Shared plumbing of the command-line tools: setup and one-line errors."""
+"""Shared plumbing of the command-line tools: setup, one-line errors, lock."""
 
 from collections.abc import Callable
+import fcntl
 import functools
 import os
+import socket
 import sys
+from typing import IO
+from typing import Optional
 
 from absl import flags
 from absl import logging
@@ -16,11 +20,20 @@ from nerfocus_jax import learned_focus
 from nerfocus_jax import parallel
 from nerfocus_jax import train_utils
 
+# The file in a train dir that train.py holds locked while it runs.
+LOCK_FILE = 'train.lock'
+
+
+class TrainDirBusyError(RuntimeError):
+  """Another train.py holds the train dir's lock."""
+
+
 # Errors a user can cause and fix: they print one line, not a traceback.
 USER_ERRORS = (
   configs.ConfigError,
   datasets.DataError,
   checkpoints.CheckpointError,
+  TrainDirBusyError,
   FileNotFoundError,
   ValueError,
 )
@@ -113,8 +126,56 @@ def set_cpu_devices(config: configs.Config):
   jax.config.update('jax_num_cpu_devices', cpu_device_count(config))
 
 
+def lock_train_dir(train_dir: str) -> Optional[IO[str]]:
+  """Makes this process train_dir's only writer, for as long as it lives.
+
+  An exclusive flock on train_dir/LOCK_FILE: the OS drops it when the
+  process ends, however it ends (SIGKILL included), so no stale lock is
+  ever left behind. The holder writes its process id and host into the
+  file so that a second train.py can name it.
+
+  Args:
+    train_dir: the run directory (it must exist).
+
+  Returns:
+    The open lock file (keep it open; closing it releases the lock), or
+    None where the file system does not support locks (a warning says so).
+
+  Raises:
+    TrainDirBusyError: another process holds the lock.
+  """
+  path = os.path.join(train_dir, LOCK_FILE)
+  # 'a+' neither truncates nor fails on an existing file: the holder's pid
+  # stays readable until this process owns the lock.
+  lock = open(path, 'a+')
+  try:
+    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+  except BlockingIOError:
+    lock.seek(0)
+    holder = lock.read().split() or ['unknown']
+    lock.close()
+    where = f' on {holder[1]}' if len(holder) > 1 else ''
+    raise TrainDirBusyError(
+      f'{train_dir} is in use by another train.py (process {holder[0]}'
+      f'{where}); wait for it to end or use another --train_dir'
+    ) from None
+  except OSError as e:
+    lock.close()
+    print(
+      f'warning: cannot lock {path} ({e.strerror or e}); nothing stops a '
+      'second train.py on this directory',
+      file=sys.stderr,
+    )
+    return None
+  lock.seek(0)
+  lock.truncate()
+  lock.write(f'{os.getpid()} {socket.gethostname()}\n')
+  lock.flush()
+  return lock
+
+
 def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
-  """Builds the model and restores the latest checkpoint's parameters.
+  """Builds the model and restores the newest readable checkpoint.
 
   Args:
     config: the run configuration (train_dir, seed).
@@ -126,7 +187,8 @@ def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
     distances, if any, are left out).
 
   Raises:
-    CheckpointError: train_dir holds no checkpoint, or an incompatible one.
+    CheckpointError: train_dir holds no readable checkpoint, or an
+      incompatible one.
   """
   num_focus = 0
   if config.learn_focus:
@@ -140,13 +202,19 @@ def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
   )
   if mesh is not None:
     state = parallel.replicate(mesh, state)
-  mgr = checkpoints.manager(config.train_dir, config.keep_checkpoints)
-  state, step = checkpoints.restore_latest(mgr, state)
-  mgr.close()
+  # A reader: it may run beside train.py, so it never creates, deletes or
+  # moves anything in the checkpoint folder.
+  mgr = checkpoints.manager(config.train_dir, create=False)
+  try:
+    state, step = checkpoints.restore_latest(mgr, state)
+  finally:
+    mgr.close()
   if step is None:
     raise checkpoints.CheckpointError(
       f'{config.train_dir}: no checkpoint found; run train.py with '
       '--train_dir first'
     )
+  if jax.process_index() == 0:
+    print(f'using checkpoint {step} of {config.train_dir}', file=sys.stderr)
   params, _ = learned_focus.split_params(state.params)
   return model, params, int(step)

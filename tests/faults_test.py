@@ -1,6 +1,7 @@
-"""Fault tests: SIGKILL at random moments, then resume; SIGTERM saves."""
+"""Fault tests: SIGKILL, damaged checkpoints and two runs on one directory."""
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -9,7 +10,9 @@ import time
 import ckpt_util
 import jax
 import numpy as np
+import pytest
 
+from nerfocus_jax import cli
 from nerfocus_jax import configs
 
 REPO = configs.REPO_DIR
@@ -29,6 +32,20 @@ def _cmd(scene, train_dir):
   ]
 
 
+def _env():
+  return dict(os.environ, JAX_PLATFORMS='cpu')
+
+
+@pytest.fixture(scope='module')
+def straight(tiny_scene, tmp_path_factory):
+  """A run of STEPS steps straight through (checkpoints 39 and 40 kept)."""
+  train_dir = str(tmp_path_factory.mktemp('faults') / 'straight')
+  subprocess.run(
+    _cmd(tiny_scene, train_dir), check=True, env=_env(), capture_output=True
+  )
+  return train_dir
+
+
 def _final_params(train_dir):
   ckpt = os.path.join(train_dir, 'checkpoints')
   steps = sorted(int(s) for s in os.listdir(ckpt) if s.isdigit())
@@ -45,13 +62,11 @@ def _wait_for_first_checkpoint(proc, train_dir, timeout=120):
     time.sleep(0.05)
 
 
-def test_sigkill_then_resume_matches_uninterrupted(tiny_scene, tmp_path):
-  env = dict(os.environ, JAX_PLATFORMS='cpu')
-  straight = str(tmp_path / 'straight')
-  subprocess.run(
-    _cmd(tiny_scene, straight), check=True, env=env, capture_output=True
-  )
-
+def test_sigkill_then_resume_matches_uninterrupted(
+  tiny_scene, straight, tmp_path
+):
+  # Each restart also shows that a SIGKILLed run leaves no stale lock.
+  env = _env()
   killed = str(tmp_path / 'killed')
   rng = np.random.default_rng(0)
   kills = 0
@@ -95,3 +110,122 @@ def test_sigterm_saves_and_says_where(tiny_scene, tmp_path):
   assert proc.returncode != 0
   assert 'SIGTERM: saved checkpoint at step' in err
   assert os.path.join(train_dir, 'checkpoints') in err
+
+
+def test_truncated_newest_checkpoint_resumes_from_the_previous(
+  tiny_scene, straight, tmp_path
+):
+  damaged = str(tmp_path / 'damaged')
+  shutil.copytree(straight, damaged)
+  newest = os.path.join(damaged, 'checkpoints', str(STEPS))
+  files = sorted(
+    (
+      os.path.join(root, name)
+      for root, _, names in os.walk(newest)
+      for name in names
+    ),
+    key=os.path.getsize,
+  )
+  for path in files[-3:]:  # A partial copy: the three largest cut short.
+    os.truncate(path, 100)
+  proc = subprocess.run(
+    _cmd(tiny_scene, damaged), env=_env(), capture_output=True, text=True
+  )
+  assert proc.returncode == 0, proc.stderr
+  assert 'Traceback' not in proc.stderr
+  lines = [
+    line for line in proc.stderr.splitlines() if 'cannot be read' in line
+  ]
+  assert len(lines) == 1, proc.stderr
+  assert lines[0].startswith(f'checkpoint {STEPS} in {newest} cannot be read')
+  ckpt = os.path.join(damaged, 'checkpoints')
+  assert lines[0].endswith(f'moved to {ckpt}/corrupt-{STEPS}')
+  assert f'resuming from step {STEPS - 1}' in proc.stderr
+  assert sorted(os.listdir(ckpt)) == ['39', '40', 'corrupt-40']
+  # Step 40 again, from 39: what the uninterrupted run has at 40.
+  step_a, a = _final_params(straight)
+  step_b, b = _final_params(damaged)
+  assert step_a == step_b == STEPS
+  for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+    np.testing.assert_allclose(x, y, atol=1e-6, rtol=0)
+
+
+def _wait_for_lock(proc, train_dir, timeout=120):
+  """Waits until proc holds train_dir's lock (its pid is in the file)."""
+  path = os.path.join(train_dir, cli.LOCK_FILE)
+  start = time.time()
+  while time.time() - start < timeout and proc.poll() is None:
+    if os.path.isfile(path) and open(path).read().split()[:1] == [
+      str(proc.pid)
+    ]:
+      return
+    time.sleep(0.05)
+  raise AssertionError(f'{proc.pid} never locked {train_dir}')
+
+
+def test_a_second_trainer_on_one_dir_exits_and_the_first_finishes(
+  tiny_scene, tmp_path
+):
+  train_dir = str(tmp_path / 'run')
+  cmd = _cmd(tiny_scene, train_dir)
+  cmd[-2] = '--gin_bindings=Config.max_steps = 20'
+  first = subprocess.Popen(
+    cmd,
+    env=_env(),
+    stdout=subprocess.DEVNULL,
+    stderr=subprocess.PIPE,
+    text=True,
+  )
+  try:
+    _wait_for_lock(first, train_dir)
+    # Paused, the first cannot finish before the second has tried.
+    first.send_signal(signal.SIGSTOP)
+    start = time.time()
+    second = subprocess.run(
+      cmd, env=_env(), capture_output=True, text=True, timeout=120
+    )
+    seconds = time.time() - start
+    first.send_signal(signal.SIGCONT)
+    _, first_err = first.communicate(timeout=300)
+  finally:
+    if first.poll() is None:
+      first.kill()
+  assert second.returncode != 0
+  assert 'Traceback' not in second.stderr
+  last = second.stderr.strip().splitlines()[-1]
+  assert last == (
+    f'train.py: error: {train_dir} is in use by another train.py (process '
+    f'{first.pid} on {os.uname().nodename}); wait for it to end or use '
+    'another --train_dir'
+  )
+  assert seconds < 60  # Start-up only (imports); it trains nothing.
+  assert first.returncode == 0, first_err
+  assert 'done: step 20' in first_err
+  events = [f for f in os.listdir(train_dir) if f.startswith('events.out')]
+  assert len(events) == 1
+
+
+def test_the_lock_dies_with_its_holder(tmp_path):
+  train_dir = str(tmp_path)
+  lock = cli.lock_train_dir(train_dir)
+  with pytest.raises(cli.TrainDirBusyError, match=f'process {os.getpid()} '):
+    cli.lock_train_dir(train_dir)
+  lock.close()
+  holder = subprocess.Popen(
+    [
+      sys.executable,
+      '-c',
+      'import sys, time; from nerfocus_jax import cli; '
+      'lock = cli.lock_train_dir(sys.argv[1]); time.sleep(600)',
+      train_dir,
+    ],
+    env=_env(),
+  )
+  try:
+    _wait_for_lock(holder, train_dir)
+    with pytest.raises(cli.TrainDirBusyError, match=f'process {holder.pid} '):
+      cli.lock_train_dir(train_dir)
+  finally:
+    holder.send_signal(signal.SIGKILL)
+    holder.wait()
+  cli.lock_train_dir(train_dir).close()
