@@ -20,6 +20,7 @@ from nerfocus_jax import datasets
 
 sys.path.insert(0, os.path.join(configs.REPO_DIR, 'tools'))
 import export_capture  # noqa: E402
+import scene_fixtures  # noqa: E402
 
 DIST = (-0.08, 0.02, 0.004, -0.003)
 RAY_KEYS = ('origins', 'directions', 'viewdirs', 'radii')
@@ -293,3 +294,25 @@ def test_transforms_gin_selects_the_loader(tiny_scene, tmp_path):
     gin.clear_config()
   assert config.dataset_loader == 'transforms'
   assert datasets.load_dataset('test', config).size == 2
+
+
+def test_camera_angle_x_fallback_and_sizes_from_images(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out)
+
+  def to_angle(meta):
+    # The NeRF-synthetic style: one field of view, sizes from the images.
+    for key in ('fl_x', 'fl_y', 'cx', 'cy', 'w', 'h'):
+      meta.pop(key)
+    meta['camera_angle_x'] = scene_fixtures.CAMERA_ANGLE_X
+
+  _edit(out, to_angle)
+  ds = _load(out, 'test')
+  blender = datasets.load_dataset('test', _config(tiny_scene))
+  np.testing.assert_allclose(ds.intrinsics[:, 2:], 8.0)
+  np.testing.assert_allclose(ds.intrinsics[:, 0], ds.intrinsics[:, 1])
+  np.testing.assert_allclose(ds.focal, blender.focal, rtol=1e-6)
+  for key in RAY_KEYS:
+    np.testing.assert_allclose(
+      getattr(ds.rays, key), getattr(blender.rays, key), atol=1e-5
+    )
