@@ -15,6 +15,11 @@ writes it in the layouts of shared/LENS_AND_DATA.md:
   ``transforms_train.json``; ``--eval_from`` copies the val/test splits and the
   defocus ground truth from an all-in-focus render of the same seed instead of
   rendering them again.
+* ``--scene_seed N`` (N > 0): instead of the demo content, a scene drawn
+  from content seed N (tools/scene_spec.py: 3-8 objects of many kinds,
+  diffuse, glossy and metal materials, procedural textures down to 1-2 px,
+  thin rods and wires, floor, wall and lighting), recorded under
+  ``content`` in scene_info.json.
 * ``--layout llff``: a forward-facing scene with ``images/``,
   ``poses_bounds.npy``, ``cameras_c2w.npy`` and thin-lens renders of every 8th
   pose (``defocus.json`` + ``images_defocus/``).
@@ -51,6 +56,8 @@ import mathutils
 import numpy as np
 import OpenEXR
 from PIL import Image
+import scene_content
+import scene_spec
 
 SENSOR_WIDTH_MM = 36.0
 LENS_MM = 50.0
@@ -82,6 +89,7 @@ def configure_render(
   seed: int,
   transparent: bool,
   threads: int,
+  glossy_bounces: int = 0,
 ) -> None:
   """Sets Cycles (CPU, no denoiser) and plain sRGB colour management.
 
@@ -93,6 +101,9 @@ def configure_render(
     seed: Cycles sampling seed.
     transparent: transparent film (alpha 0 where no surface).
     threads: CPU threads, 0 for automatic.
+    glossy_bounces: glossy bounces (0 for diffuse-only scenes); with any,
+      indirect light is clamped at 10 to keep glossy fireflies out of the
+      ground truth.
   """
   scene.render.engine = 'CYCLES'
   cycles = scene.cycles
@@ -108,7 +119,9 @@ def configure_render(
   # Diffuse-only scenes: few bounces keep noise and time down.
   cycles.max_bounces = 3
   cycles.diffuse_bounces = 2
-  cycles.glossy_bounces = 0
+  cycles.glossy_bounces = glossy_bounces
+  if glossy_bounces > 0:
+    cycles.sample_clamp_indirect = 10.0
   cycles.transmission_bounces = 0
   cycles.volume_bounces = 0
   cycles.transparent_max_bounces = 4
@@ -212,6 +225,7 @@ def add_lighting(
   sun_strength: float,
   sun_direction: tuple[float, float, float],
   sun_angle_deg: float,
+  world_color: tuple[float, float, float] = (0.85, 0.9, 1.0),
 ) -> None:
   """Adds a uniform world light and a soft sun.
 
@@ -221,12 +235,13 @@ def add_lighting(
     sun_strength: sun irradiance.
     sun_direction: direction towards the sun (need not be normalised).
     sun_angle_deg: angular diameter of the sun; larger is softer.
+    world_color: linear RGB colour of the world light.
   """
   world = bpy.data.worlds.new('world')
   scene.world = world
   world.use_nodes = True
   background = world.node_tree.nodes['Background']
-  background.inputs['Color'].default_value = (0.85, 0.9, 1.0, 1.0)
+  background.inputs['Color'].default_value = (*world_color, 1.0)
   background.inputs['Strength'].default_value = world_strength
   # A constant world is best sampled through the diffuse BSDF alone.
   world.cycles.sampling_method = 'NONE'
@@ -673,9 +688,10 @@ def copy_eval_splits(src: str, out: str, args: argparse.Namespace) -> None:
     raise SystemExit(f'--eval_from {src}: no scene_info.json there')
   with open(info_path) as f:
     info = json.load(f)
-  for key in ('layout', 'seed', 'width'):
+  for key in ('layout', 'seed', 'scene_seed', 'width'):
     want = 'blender' if key == 'layout' else getattr(args, key)
-    if info.get(key) != want:
+    # Scenes made before content seeds existed hold the demo content.
+    if info.get(key, 0 if key == 'scene_seed' else None) != want:
       raise SystemExit(
         f'--eval_from {src}: its {key} is {info.get(key)!r}, not {want!r}'
       )
@@ -704,14 +720,44 @@ def _log(message: str) -> None:
   print(f'[make_scene {time.strftime("%H:%M:%S")}] {message}', flush=True)
 
 
+def content_spec(args: argparse.Namespace) -> dict | None:
+  """The drawn content of args.scene_seed (None: the demo content, seed 0)."""
+  if args.scene_seed == 0:
+    return None
+  return scene_spec.draw_scene(args.layout, args.scene_seed, args.width)
+
+
+def _build(scene, args, samples, seed, height, transparent, demo_builder):
+  """Configures the render and builds the demo or the drawn content."""
+  spec = content_spec(args)
+  glossy = 1 if spec is not None and scene_spec.has_glossy(spec) else 0
+  configure_render(
+    scene, args.width, height, samples, seed, transparent, args.threads, glossy
+  )
+  if spec is None:
+    demo_builder()
+    return
+  scene_content.build_content(spec)
+  light = spec['lighting']
+  add_lighting(
+    scene,
+    light['world_strength'],
+    light['sun_strength'],
+    tuple(light['sun_direction']),
+    light['sun_angle_deg'],
+    tuple(light['world_color']),
+  )
+
+
 def setup_blender_scene(args: argparse.Namespace, samples: int, seed: int):
   """Builds the object scene; returns (scene, camera)."""
   scene = reset_scene()
-  configure_render(
-    scene, args.width, args.width, samples, seed, True, args.threads
-  )
-  build_object_scene()
-  add_lighting(scene, 0.45, 1.6, (0.6, -0.8, 1.4), 20.0)
+
+  def demo():
+    build_object_scene()
+    add_lighting(scene, 0.45, 1.6, (0.6, -0.8, 1.4), 20.0)
+
+  _build(scene, args, samples, seed, args.width, True, demo)
   cam = add_camera(scene)
   return scene, cam
 
@@ -818,6 +864,8 @@ def _scene_info(args: argparse.Namespace, layout: str) -> dict:
     'view_transform': 'Standard',
     'max_coc_px': MAX_COC_PX,
     'train_lens': args.train_lens,
+    'scene_seed': args.scene_seed,
+    'content': content_spec(args) or 'demo (make_scene.build_*_scene)',
   }
   if args.train_lens != 'none':
     info['max_train_coc_px'] = args.max_train_coc_px
@@ -839,17 +887,12 @@ def _llff_height(width: int) -> int:
 def setup_llff_scene(args: argparse.Namespace, samples: int, seed: int):
   """Builds the forward-facing scene; returns (scene, camera)."""
   scene = reset_scene()
-  configure_render(
-    scene,
-    args.width,
-    _llff_height(args.width),
-    samples,
-    seed,
-    False,
-    args.threads,
-  )
-  build_forward_scene()
-  add_lighting(scene, 0.45, 1.6, (-0.5, -1.0, 1.2), 20.0)
+
+  def demo():
+    build_forward_scene()
+    add_lighting(scene, 0.45, 1.6, (-0.5, -1.0, 1.2), 20.0)
+
+  _build(scene, args, samples, seed, _llff_height(args.width), False, demo)
   cam = add_camera(scene)
   return scene, cam
 
@@ -862,6 +905,7 @@ def make_llff(args: argparse.Namespace) -> None:
   fx = focal_px(width)
   os.makedirs(os.path.join(out, 'images'), exist_ok=True)
   os.makedirs(os.path.join(out, 'images_defocus'), exist_ok=True)
+  os.makedirs(os.path.join(out, 'depth'), exist_ok=True)
   c2ws, rows, lenses = [], [], {}
   poses = forward_poses(5, 4)
   for i, c2w in enumerate(poses):
@@ -878,6 +922,7 @@ def make_llff(args: argparse.Namespace) -> None:
     )
     if i % LLFF_HOLD == 0:
       lenses[i] = choose_lenses(depth, fx)
+      np.save(os.path.join(out, 'depth', f'image{i:03d}.npy'), depth)
     _log(f'llff {i + 1}/{len(poses)}')
   np.save(os.path.join(out, 'poses_bounds.npy'), np.stack(rows))
   np.save(os.path.join(out, 'cameras_c2w.npy'), np.stack(c2ws))
@@ -1202,6 +1247,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
   parser.add_argument('--samples', type=int, default=512)
   parser.add_argument('--defocus_samples', type=int, default=4096)
   parser.add_argument('--seed', type=int, default=0)
+  parser.add_argument(
+    '--scene_seed',
+    type=int,
+    default=0,
+    help='Content seed: 0 is the demo content, others draw a new scene.',
+  )
   parser.add_argument('--threads', type=int, default=2)
   parser.add_argument('--clean', action='store_true', help='Empty out_dir.')
   parser.add_argument(
@@ -1233,6 +1284,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.error('--train_lens and --eval_from need --layout blender')
   if args.max_train_coc_px <= 0:
     parser.error('--max_train_coc_px must be positive')
+  try:
+    scene_spec.check_scene_seed(args.scene_seed)
+  except scene_spec.SpecError as e:
+    parser.error(str(e))
   if args.width is None:
     args.width = 128 if args.layout == 'blender' else 160
   return args

@@ -1,0 +1,507 @@
+"""Random scene content for tools/make_scene.py, drawn from a content seed.
+
+A content seed draws a whole scene as a JSON-able spec: which objects
+(primitives, Suzanne, torus knots, thin rods and wires, extruded text), how
+many (3-8), their sizes, placement and occlusions, materials (diffuse, glossy
+dielectric, metal) with procedural textures of several kinds and scales, the
+floor, the back wall of forward-facing scenes and the lighting. The spec is
+plain numpy (no Blender), so it can be tested anywhere; tools/scene_content.py
+builds it in Blender, and make_scene.py records it in scene_info.json.
+
+Texture scales are drawn as feature sizes in pixels at the training
+resolution (a stripe's width, a check's side, a speckle's diameter) and
+converted into the texture's own scale in object units at the object's
+typical distance from the cameras. Every scene gets at least one texture with
+features of 1.25-2 px, one glossy or metal surface and one thin rod or wire
+(0.7-2.5 px wide), because those are what the project is judged on.
+
+Content seed 0 is the hand-built demo content (make_scene.build_object_scene
+and build_forward_scene); this module draws seeds 1 to MAX_SCENE_SEED.
+"""
+
+import math
+
+import numpy as np
+
+MAX_SCENE_SEED = 2**31 - 1
+SENSOR_WIDTH_MM = 36.0
+LENS_MM = 50.0
+# Object scenes: cameras on a sphere of this radius look at the origin; the
+# content stays inside CONTENT_RADIUS so every surface lies in near..far.
+CAMERA_RADIUS = 4.0
+CONTENT_RADIUS = 1.45
+# Forward-facing scenes: cameras around (0, -1, 1.2) look along +y.
+FORWARD_CAMERA_Y = -1.0
+# tan of half the horizontal field of view (36 mm sensor, 50 mm lens).
+HALF_FOV_TAN = 0.5 * SENSOR_WIDTH_MM / LENS_MM
+
+KINDS = (
+  'cube',
+  'uv_sphere',
+  'ico_sphere',
+  'cylinder',
+  'cone',
+  'torus',
+  'suzanne',
+  'torus_knot',
+  'rod',
+  'wire',
+  'text',
+)
+PATTERNS = ('checker', 'stripes', 'rings', 'noise', 'speckles', 'solid')
+SURFACES = ('diffuse', 'glossy', 'metal')
+WORDS = ('FOCUS', 'LENS', 'BOKEH', 'NERF', 'JAX', 'DEPTH', 'CONE', 'BLUR')
+# The finest feature size (pixels) a scene must contain, and the range
+# the other textures draw from (log-uniform).
+FINE_FEATURE_PX = (1.25, 2.0)
+FEATURE_PX = (1.25, 24.0)
+
+
+class SpecError(ValueError):
+  """A content seed or spec option cannot be drawn."""
+
+
+def focal_px(width: int) -> float:
+  """Focal length in pixels of make_scene's camera at this image width."""
+  return width * LENS_MM / SENSOR_WIDTH_MM
+
+
+def check_scene_seed(scene_seed: int) -> None:
+  """Raises SpecError unless 0 <= scene_seed <= MAX_SCENE_SEED."""
+  if not 0 <= scene_seed <= MAX_SCENE_SEED:
+    raise SpecError(
+      f'--scene_seed must be in [0, {MAX_SCENE_SEED}], got {scene_seed}'
+    )
+
+
+def texture_scale(pattern: str, feature_units: float) -> float:
+  """Blender texture 'Scale' giving features of this size in object units.
+
+  From Cycles' texture definitions, with p = coordinate * scale: a checker
+  square is 1 / scale wide; wave bands and rings are sin(20 p) (period
+  2 pi / 20 in p), so a stripe (half a period) is pi / (20 scale) wide;
+  Perlin noise has about one feature per unit of p; Voronoi cells are one
+  unit of p across and the speckle threshold below makes dots about 0.6 of
+  a cell in diameter.
+
+  Args:
+    pattern: one of PATTERNS.
+    feature_units: the feature size in object units.
+
+  Returns:
+    The texture's scale.
+  """
+  if pattern == 'checker':
+    return 1.0 / feature_units
+  if pattern in ('stripes', 'rings'):
+    return math.pi / (20.0 * feature_units)
+  if pattern == 'noise':
+    return 0.5 / feature_units
+  if pattern == 'speckles':
+    return 0.6 / feature_units
+  return 1.0
+
+
+def _color(rng: np.random.Generator) -> list[float]:
+  """A random linear RGB colour, neither black nor white."""
+  hue = rng.uniform(0.0, 1.0)
+  sat = rng.uniform(0.2, 0.9)
+  val = rng.uniform(0.15, 0.85)
+  k = (np.array([5.0, 3.0, 1.0]) + hue * 6.0) % 6.0
+  rgb = val - val * sat * np.clip(np.minimum(k, 4.0 - k), 0.0, 1.0)
+  return [round(float(c), 4) for c in rgb]
+
+
+def _contrasting_colors(rng):
+  """Two colours whose luminances differ by at least 0.25."""
+  while True:
+    c1, c2 = _color(rng), _color(rng)
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    if abs(float(np.dot(c1, lum) - np.dot(c2, lum))) >= 0.25:
+      return c1, c2
+
+
+def draw_material(
+  rng: np.random.Generator,
+  px_per_unit: float,
+  surface: str | None = None,
+  feature_px: float | None = None,
+  pattern: str | None = None,
+) -> dict:
+  """Draws a material: surface type, texture pattern, scale and colours.
+
+  Args:
+    rng: the scene's generator.
+    px_per_unit: pixels per object unit where the material is seen.
+    surface: force a surface type (else 65 % diffuse, 20 % glossy, 15 %
+      metal).
+    feature_px: force the feature size in pixels (else log-uniform in
+      FEATURE_PX).
+    pattern: force a pattern (else any textured one, 10 % solid).
+
+  Returns:
+    The material spec.
+  """
+  if surface is None:
+    surface = str(rng.choice(SURFACES, p=[0.65, 0.2, 0.15]))
+  if pattern is None:
+    pattern = str(rng.choice(PATTERNS, p=[0.22, 0.22, 0.1, 0.18, 0.18, 0.1]))
+  if feature_px is None:
+    lo, hi = np.log(FEATURE_PX)
+    feature_px = float(np.exp(rng.uniform(lo, hi)))
+  color1, color2 = _contrasting_colors(rng)
+  roughness = {
+    'diffuse': 1.0,
+    'glossy': rng.uniform(0.08, 0.3),
+    'metal': rng.uniform(0.12, 0.4),
+  }[surface]
+  return {
+    'surface': surface,
+    'roughness': round(float(roughness), 3),
+    'pattern': pattern,
+    'feature_px': round(feature_px, 3),
+    'scale': round(texture_scale(pattern, feature_px / px_per_unit), 5),
+    'direction': str(rng.choice(['X', 'Y', 'Z'])),
+    'color1': color1,
+    'color2': color2,
+  }
+
+
+def _extent(obj: dict) -> float:
+  """Half the largest dimension of an object (units), for placement."""
+  kind = obj['kind']
+  if kind in ('cube',):
+    return 0.87 * obj['size']
+  if kind in ('uv_sphere', 'ico_sphere'):
+    return obj['radius']
+  if kind in ('cylinder', 'cone'):
+    return max(obj['radius'], 0.5 * obj['depth'])
+  if kind in ('torus', 'torus_knot'):
+    return obj['major_radius'] + obj['minor_radius'] * 2
+  if kind == 'suzanne':
+    return 0.7 * obj['size']
+  if kind in ('rod', 'wire'):
+    return 0.5 * obj['depth']
+  return 0.5 * obj['size'] * len(obj['body']) * 0.6  # text
+
+
+def _half_height(obj: dict) -> float:
+  """Half the object's height when upright (units)."""
+  kind = obj['kind']
+  if kind == 'cube':
+    return 0.5 * obj['size']
+  if kind in ('cylinder', 'cone', 'rod', 'wire'):
+    return 0.5 * obj['depth']
+  if kind == 'torus':
+    return obj['minor_radius']
+  if kind == 'text':
+    return 0.4 * obj['size']
+  return _extent(obj)
+
+
+def draw_geometry(rng: np.random.Generator, kind: str, scale: float) -> dict:
+  """Draws one object's shape parameters (before placement).
+
+  Args:
+    rng: the scene's generator.
+    kind: one of KINDS.
+    scale: size multiplier (1 for object scenes, larger where the content
+      is farther from the cameras).
+
+  Returns:
+    {'kind', shape parameters in units}.
+  """
+  u = rng.uniform
+  obj = {'kind': kind}
+  if kind == 'cube':
+    obj['size'] = u(0.25, 0.5) * scale
+  elif kind in ('uv_sphere', 'ico_sphere'):
+    obj['radius'] = u(0.12, 0.3) * scale
+    if kind == 'ico_sphere':
+      obj['subdivisions'] = int(rng.integers(1, 3))
+  elif kind == 'cylinder':
+    obj['radius'] = u(0.08, 0.22) * scale
+    obj['depth'] = u(0.2, 0.55) * scale
+  elif kind == 'cone':
+    obj['radius'] = u(0.12, 0.26) * scale
+    obj['depth'] = u(0.3, 0.65) * scale
+  elif kind == 'torus':
+    obj['major_radius'] = u(0.15, 0.3) * scale
+    obj['minor_radius'] = u(0.035, 0.08) * scale
+  elif kind == 'suzanne':
+    obj['size'] = u(0.45, 0.8) * scale
+  elif kind == 'torus_knot':
+    obj['p'], obj['q'] = [(2, 3), (3, 2), (2, 5), (3, 4)][rng.integers(4)]
+    obj['major_radius'] = u(0.16, 0.28) * scale
+    obj['minor_radius'] = u(0.025, 0.05) * scale
+  elif kind == 'rod':
+    obj['depth'] = u(0.7, 1.4) * scale
+  elif kind == 'wire':
+    # A helix spring: its tube is as thin as a rod.
+    obj['depth'] = u(0.5, 1.0) * scale
+    obj['coil_radius'] = u(0.06, 0.14) * scale
+    obj['turns'] = int(rng.integers(3, 8))
+  elif kind == 'text':
+    obj['body'] = str(rng.choice(WORDS))
+    obj['size'] = u(0.22, 0.4) * scale
+    obj['extrude'] = u(0.02, 0.05) * scale
+  else:
+    raise SpecError(f'unknown object kind {kind!r}')
+  return obj
+
+
+def _round(value):
+  """Rounds floats (also in lists) to 5 decimals for a readable spec."""
+  if isinstance(value, float):
+    return round(value, 5)
+  if isinstance(value, (list, tuple)):
+    return [_round(v) for v in value]
+  return value
+
+
+def _thin_radius(rng, px_per_unit):
+  """A rod or wire radius whose width is 0.7-2.5 px at px_per_unit."""
+  return float(rng.uniform(0.7, 2.5)) / px_per_unit / 2.0
+
+
+def _draw_kinds(rng: np.random.Generator) -> list[str]:
+  """3-8 object kinds, at least one of them a rod or wire."""
+  count = int(rng.integers(3, 9))
+  kinds = [str(rng.choice(['rod', 'wire'], p=[0.6, 0.4]))]
+  others = [k for k in KINDS if k not in ('rod', 'wire')]
+  weights = np.ones(len(others))
+  for _ in range(count - 1):
+    if rng.uniform() < 0.15:
+      kinds.append('rod')
+    else:
+      kinds.append(str(rng.choice(others, p=weights / weights.sum())))
+  rng.shuffle(kinds)
+  return kinds
+
+
+def _assign_materials(rng, objects, px_per_unit_fn):
+  """Materials for all objects: one fine texture and one glossy at least."""
+  fine = int(rng.integers(len(objects)))
+  shiny_candidates = [i for i in range(len(objects)) if i != fine]
+  shiny = int(rng.choice(shiny_candidates)) if shiny_candidates else fine
+  for i, obj in enumerate(objects):
+    ppu = px_per_unit_fn(obj)
+    thin = obj['kind'] in ('rod', 'wire')
+    kwargs = {}
+    if i == fine and not thin:
+      kwargs['feature_px'] = float(rng.uniform(*FINE_FEATURE_PX))
+      kwargs['pattern'] = str(rng.choice(['checker', 'stripes', 'speckles']))
+    if i == shiny:
+      kwargs['surface'] = str(rng.choice(['glossy', 'metal']))
+    obj['material'] = draw_material(rng, ppu, **kwargs)
+  if objects[fine]['kind'] in ('rod', 'wire'):
+    return True  # The floor or wall takes the fine texture instead.
+  return False
+
+
+def _lighting(rng: np.random.Generator, sun_y_sign: float) -> dict:
+  azimuth = rng.uniform(0.0, 2.0 * math.pi)
+  direction = [math.cos(azimuth), math.sin(azimuth), rng.uniform(0.7, 1.6)]
+  if sun_y_sign:
+    direction[1] = -abs(direction[1]) * sun_y_sign
+  tint = rng.uniform(-0.1, 0.1, 3)
+  return {
+    'world_strength': round(float(rng.uniform(0.3, 0.6)), 3),
+    'world_color': [round(float(c), 3) for c in np.clip(0.9 + tint, 0, 1)],
+    'sun_strength': round(float(rng.uniform(1.0, 2.4)), 3),
+    'sun_direction': [round(float(d), 3) for d in direction],
+    'sun_angle_deg': round(float(rng.uniform(6.0, 30.0)), 2),
+  }
+
+
+def draw_object_scene(scene_seed: int, width: int) -> dict:
+  """Draws an object scene that fits a sphere of CONTENT_RADIUS.
+
+  Objects stand on a textured disk (70 % of scenes) or on its plane without
+  one, some float above it; rods lean at random angles. Placement is
+  uniform over a disk, so objects occlude each other from many views.
+
+  Args:
+    scene_seed: the content seed, 1..MAX_SCENE_SEED.
+    width: training image width in pixels (for texture feature sizes).
+
+  Returns:
+    The scene spec.
+  """
+  check_scene_seed(scene_seed)
+  if scene_seed == 0:
+    raise SpecError('content seed 0 is the hand-built demo scene')
+  rng = np.random.default_rng([scene_seed, 2024])
+  ppu = focal_px(width) / CAMERA_RADIUS
+  floor_z = float(rng.uniform(-0.7, -0.45))
+  floor = None
+  if rng.uniform() < 0.7:
+    floor = {
+      'kind': 'disk',
+      'radius': float(rng.uniform(0.95, 1.25)),
+      'depth': 0.1,
+      'location': [0.0, 0.0, floor_z - 0.05],
+    }
+  objects = []
+  for kind in _draw_kinds(rng):
+    obj = draw_geometry(rng, kind, 1.25)
+    if kind in ('rod', 'wire'):
+      obj['radius'] = _thin_radius(rng, ppu)
+    extent = _extent(obj)
+    radius = float(np.sqrt(rng.uniform()) * 0.75)
+    angle = rng.uniform(0.0, 2.0 * math.pi)
+    x, y = radius * math.cos(angle), radius * math.sin(angle)
+    if kind == 'rod':
+      tilt = rng.uniform(0.0, 1.2)
+      rotation = [tilt, 0.0, rng.uniform(0.0, 2.0 * math.pi)]
+      z = floor_z + 0.5 * obj['depth'] * math.cos(tilt)
+    elif rng.uniform() < 0.25:
+      rotation = list(rng.uniform(0.0, 2.0 * math.pi, 3))
+      z = float(rng.uniform(-0.2, 0.45))
+    else:
+      rotation = [0.0, 0.0, rng.uniform(0.0, 2.0 * math.pi)]
+      if kind == 'text':
+        rotation[0] = math.pi / 2
+      z = floor_z + _half_height(obj)
+    # Keep everything inside the content sphere (near..far for all views).
+    centre = np.array([x, y, z])
+    reach = np.linalg.norm(centre) + extent
+    if reach > CONTENT_RADIUS:
+      centre *= max(CONTENT_RADIUS - extent, 0.0) / np.linalg.norm(centre)
+    obj['location'] = list(centre)
+    obj['rotation'] = rotation
+    objects.append(obj)
+  fine_on_floor = _assign_materials(rng, objects, lambda _: ppu)
+  if floor is not None:
+    floor['material'] = draw_material(
+      rng,
+      ppu,
+      surface='diffuse',
+      feature_px=float(rng.uniform(*FINE_FEATURE_PX))
+      if fine_on_floor
+      else None,
+      pattern='checker' if fine_on_floor else None,
+    )
+  elif fine_on_floor:
+    # No floor: give the first non-thin object the fine texture.
+    for obj in objects:
+      if obj['kind'] not in ('rod', 'wire'):
+        obj['material'] = draw_material(
+          rng, ppu, feature_px=float(rng.uniform(*FINE_FEATURE_PX))
+        )
+        break
+  spec = {
+    'scene_seed': scene_seed,
+    'layout': 'blender',
+    'floor': floor,
+    'objects': objects,
+    'lighting': _lighting(rng, 0.0),
+  }
+  return _round_spec(spec)
+
+
+def draw_forward_scene(scene_seed: int, width: int) -> dict:
+  """Draws a forward-facing scene: objects between the cameras and a wall.
+
+  The cameras sit around (0, -1, 1.2) looking along +y (make_scene's
+  forward rig); the floor is z = 0 and a back wall at y = wall_y fills the
+  rest of every view, so every pixel sees a surface. Objects are placed at
+  depths from 2.6 units to just before the wall, inside the common field of
+  view; poles (rods) stand on the floor.
+
+  Args:
+    scene_seed: the content seed, 1..MAX_SCENE_SEED.
+    width: training image width in pixels.
+
+  Returns:
+    The scene spec.
+  """
+  check_scene_seed(scene_seed)
+  if scene_seed == 0:
+    raise SpecError('content seed 0 is the hand-built demo scene')
+  rng = np.random.default_rng([scene_seed, 2025])
+  fx = focal_px(width)
+  wall_y = float(rng.uniform(5.5, 8.0))
+
+  def ppu_at(y):
+    return fx / (y - FORWARD_CAMERA_Y)
+
+  objects = []
+  for kind in _draw_kinds(rng):
+    y = float(rng.uniform(1.6, wall_y - 0.9))
+    scale = 1.6 * (y - FORWARD_CAMERA_Y) / 4.0
+    obj = draw_geometry(rng, kind, scale)
+    if kind in ('rod', 'wire'):
+      obj['radius'] = _thin_radius(rng, ppu_at(y))
+    half_width = 0.8 * HALF_FOV_TAN * (y - FORWARD_CAMERA_Y)
+    x = float(rng.uniform(-half_width, half_width))
+    if kind == 'rod':
+      obj['depth'] = float(rng.uniform(1.0, 2.0))
+      rotation = [rng.uniform(-0.15, 0.15), rng.uniform(-0.15, 0.15), 0.0]
+      z = 0.5 * obj['depth']
+    elif rng.uniform() < 0.3:
+      rotation = list(rng.uniform(0.0, 2.0 * math.pi, 3))
+      z = float(rng.uniform(0.5, 1.4))
+    else:
+      rotation = [0.0, 0.0, rng.uniform(0.0, 2.0 * math.pi)]
+      if kind == 'text':
+        rotation = [math.pi / 2, 0.0, rng.uniform(-0.5, 0.5)]
+      z = _half_height(obj)
+    obj['location'] = [x, y, z]
+    obj['rotation'] = rotation
+    objects.append(obj)
+  fine_on_wall = _assign_materials(
+    rng, objects, lambda o: ppu_at(o['location'][1])
+  )
+  wall = {
+    'kind': 'wall',
+    'location': [0.0, wall_y, 3.0],
+    'size': [24.0, 10.0],
+    'material': draw_material(
+      rng,
+      ppu_at(wall_y),
+      surface='diffuse',
+      feature_px=float(rng.uniform(*FINE_FEATURE_PX)) if fine_on_wall else None,
+    ),
+  }
+  floor = {
+    'kind': 'plane',
+    'location': [0.0, 4.0, 0.0],
+    'size': [24.0, 24.0],
+    'material': draw_material(rng, ppu_at(3.0), surface='diffuse'),
+  }
+  spec = {
+    'scene_seed': scene_seed,
+    'layout': 'llff',
+    'floor': floor,
+    'wall': wall,
+    'objects': objects,
+    'lighting': _lighting(rng, 1.0),
+  }
+  return _round_spec(spec)
+
+
+def _round_spec(spec):
+  """Rounds every float of the spec's objects (a readable scene_info)."""
+  for obj in [spec.get('floor'), spec.get('wall')] + spec['objects']:
+    if obj is None:
+      continue
+    for key, value in obj.items():
+      if key != 'material':
+        obj[key] = _round(value)
+  return spec
+
+
+def draw_scene(layout: str, scene_seed: int, width: int) -> dict:
+  """The spec for layout 'blender' (object) or 'llff' (forward-facing)."""
+  if layout == 'blender':
+    return draw_object_scene(scene_seed, width)
+  if layout == 'llff':
+    return draw_forward_scene(scene_seed, width)
+  raise SpecError(f'unknown layout {layout!r}')
+
+
+def has_glossy(spec: dict) -> bool:
+  """Whether any surface of the spec is glossy or metal."""
+  parts = [spec.get('floor'), spec.get('wall')] + spec['objects']
+  return any(p and p['material']['surface'] != 'diffuse' for p in parts)
