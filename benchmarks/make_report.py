@@ -73,6 +73,66 @@ def speed_accuracy_section(report, name):
   return lines + ['']
 
 
+def _pm(summary, key, digits=2):
+  v = summary[key]
+  return f'{v["mean"]:.{digits}f} +/- {v["std"]:.{digits}f}'
+
+
+def unseen_section(report, name):
+  """The validation set of unseen scenes: per scene and mean +/- std."""
+  lines = [f'## Unseen scenes: the validation set ({name})', '']
+  lines += _header(report)
+  lines += [
+    f'Every config trained for the same budget of {report["budget_s"]:.0f} s '
+    'of training loop per scene (steps from a calibration of its seconds '
+    'per step); scenes: ' + ', '.join(report['scenes']) + '.',
+    '',
+  ]
+  if report.get('missing_scenes'):
+    lines += ['Missing scenes: ' + ', '.join(report['missing_scenes']), '']
+  lines += [f'![unseen scenes](benchmarks/results/{name}.png)', '']
+  lines += [
+    '| config | params | A = 0 PSNR | A = 0 SSIM | defocus PSNR | defocus '
+    'SSIM | floor | own A = 0 | gain | CoC 0-2 | CoC 2-6 | CoC 6-12 |',
+    '|---|---|---|---|---|---|---|---|---|---|---|---|',
+  ]
+  for config, summary in report['summary'].items():
+    lines.append(
+      f'| {config} (mean +/- std) | {summary["num_params"]["mean"]:,.0f} | '
+      f'{_pm(summary, "psnr")} | {_pm(summary, "ssim", 3)} | '
+      f'{_pm(summary, "defocus_psnr")} | {_pm(summary, "defocus_ssim", 3)} | '
+      f'{_pm(summary, "floor_psnr")} | {_pm(summary, "own_a0_psnr")} | '
+      f'{_pm(summary, "defocus_gain_db")} | {_pm(summary, "coc_0_2_psnr")} | '
+      f'{_pm(summary, "coc_2_6_psnr")} | {_pm(summary, "coc_6_12_psnr")} |'
+    )
+  lines += [
+    '',
+    '| config | scene | steps | train s | A = 0 PSNR | SSIM | defocus PSNR '
+    '| SSIM | floor | own A = 0 | CoC 0-2 | CoC 2-6 | CoC 6-12 |',
+    '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+  ]
+  for config, runs in report['runs'].items():
+    for r in runs:
+      lines.append(
+        f'| {config} | {r["scene"]} | {r["steps"]} | '
+        f'{r["train_seconds"]:.0f} | {r["psnr"]:.2f} | {r["ssim"]:.4f} | '
+        f'{r["defocus_psnr"]:.2f} | {r["defocus_ssim"]:.4f} | '
+        f'{r["floor_psnr"]:.2f} | {r["own_a0_psnr"]:.2f} | '
+        f'{r["coc_0_2_psnr"]:.2f} | {r["coc_2_6_psnr"]:.2f} | '
+        f'{r["coc_6_12_psnr"]:.2f} |'
+      )
+  lines += [
+    '',
+    'floor: the true all-in-focus image scored against the thin-lens '
+    "frames; own A = 0: the model's A = 0 render scored against them; "
+    'gain: defocus PSNR minus own A = 0; CoC a-b: defocus PSNR over the '
+    'pixels whose true circle of confusion is a-b px (6-12 includes '
+    'larger). PSNRs in dB.',
+    '',
+  ]
+  return lines
+
+
 def size_sweep_section(report):
   lines = ['## Model no more than the scene needs: size sweep', '']
   lines += _header(report)
@@ -340,6 +400,10 @@ def main():
     '`XLA_FLAGS=--xla_force_host_platform_device_count=N`.',
     '',
   ]
+  for name in sorted(os.listdir(common.RESULTS)):
+    if name.startswith('unseen_scenes') and name.endswith('.json'):
+      stem = name[: -len('.json')]
+      lines += unseen_section(_load(stem), stem)
   report = _load('step_speed')
   if report:
     lines += step_speed_section(report)

@@ -1,0 +1,405 @@
+"""Configs on the validation set of unseen scenes, for equal training time.
+
+  python benchmarks/unseen_scenes.py [--configs=default,mipnerf]
+    [--budget_s=900] [--data_root=data/validation] [--scenes=object_1,...]
+    [--work_dir=/tmp/nerfocus_unseen] [--name=unseen_scenes]
+
+The yardstick every CPU default is chosen on (README, 'Choosing defaults').
+Each config trains on every scene of the validation set
+(tools/make_validation_set.py) for the same wall-clock budget: a short
+calibration (two runs of CALIBRATION_STEPS, whose loop-time difference
+cancels compilation) measures the config's seconds per step on each layout,
+and the run gets budget / that many steps, so its learning-rate schedule
+ends with the budget. It trains in STAGES of its steps (Config.stop_at_step,
+one schedule) and is scored on the test split after each (the curve); the
+last stage is also scored on the thin-lens ground truth (eval.py --defocus).
+Reported per scene and as mean +/- std over scenes:
+
+* A = 0 PSNR / SSIM on the all-in-focus test views;
+* defocus PSNR / SSIM against the path-traced thin-lens frames, and the
+  defocus PSNR within circle-of-confusion bands of the true depth (pixels
+  whose circle of confusion A |l - z| / l * fx / z is 0-2, 2-6, 6-12+ px);
+* the sharp-image floor: the TRUE all-in-focus image scored against the
+  thin-lens frames (what ignoring defocus costs at best);
+* own A = 0: the model's A = 0 render scored against the same frames, so
+  the gain that defocus rendering buys is defocus PSNR minus this;
+* parameters, steps, training-loop seconds.
+
+Finished runs (and calibrations) in --work_dir are reused; a missing scene
+is named and skipped. Configs are names from CONFIGS or NAME=a.gin+b.gin
+(overlays on demo.gin / llff_demo.gin). Writes benchmarks/results/NAME.json
+and NAME.png.
+"""
+
+import argparse
+import os
+import sys
+
+import gin
+import imageio.v3 as iio
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import common  # noqa: E402
+
+from nerfocus_jax import configs  # noqa: E402
+from nerfocus_jax import datasets  # noqa: E402
+from nerfocus_jax import image  # noqa: E402
+from nerfocus_jax import models  # noqa: E402, F401 (gin configurables)
+from nerfocus_jax import train_utils  # noqa: E402, F401 (gin configurables)
+from nerfocus_jax import utils  # noqa: E402
+
+BASE_GIN = {
+  'blender': 'gin_configs/demo.gin',
+  'llff': 'gin_configs/llff_demo.gin',
+}
+CONFIGS = {
+  'default': [],
+  'mipnerf': ['gin_configs/baselines/mipnerf.gin'],
+  'grid': ['gin_configs/fields/grid.gin'],
+}
+SCENES = ('object_1', 'object_2', 'forward_3', 'forward_4')
+CALIBRATION_STEPS = (100, 400)
+STAGES = (0.25, 0.5, 1.0)
+COC_BANDS = ((0.0, 2.0), (2.0, 6.0), (6.0, np.inf))
+METRICS = (
+  'psnr',
+  'ssim',
+  'defocus_psnr',
+  'defocus_ssim',
+  'floor_psnr',
+  'own_a0_psnr',
+  'defocus_gain_db',
+  'coc_0_2_psnr',
+  'coc_2_6_psnr',
+  'coc_6_12_psnr',
+  'num_params',
+  'steps',
+  'train_seconds',
+)
+
+
+def parse_configs(text: str) -> dict[str, list[str]]:
+  """'default,NAME=a.gin+b.gin' -> {name: overlay gin files}."""
+  out = {}
+  for item in filter(None, text.split(',')):
+    name, _, files = item.partition('=')
+    if files:
+      out[name] = files.split('+')
+    elif name in CONFIGS:
+      out[name] = CONFIGS[name]
+    else:
+      raise SystemExit(f'unknown config {name!r}; known: {list(CONFIGS)}')
+    for path in out[name]:
+      if not os.path.isfile(os.path.join(common.REPO, path)):
+        raise SystemExit(f'config {name}: {path} not found')
+  return out
+
+
+def scene_layout(data_dir: str) -> str:
+  """'blender' or 'llff', from the scene's scene_info.json."""
+  return utils.load_json(os.path.join(data_dir, 'scene_info.json'))['layout']
+
+
+def loop_seconds(train_dir: str) -> float:
+  """Training-loop seconds train.py recorded in TRAIN_DIR/timing.json."""
+  runs = utils.load_json(os.path.join(train_dir, 'timing.json'))
+  return float(sum(r['seconds'] for r in runs))
+
+
+def calibrate(gin_files, data_dir, work_dir, tag) -> float:
+  """Seconds per training step of a config on a scene's layout (cached)."""
+  path = os.path.join(work_dir, 'calibration.json')
+  cache = utils.load_json(path) if os.path.isfile(path) else {}
+  if tag in cache:
+    return cache[tag]
+  seconds = []
+  for steps in CALIBRATION_STEPS:
+    train_dir = os.path.join(work_dir, 'calibration', f'{tag}_{steps}')
+    common.train(
+      gin_files,
+      [f'Config.max_steps = {steps}', 'Config.eval_every = 0'],
+      data_dir,
+      train_dir,
+      log=os.path.join(work_dir, 'calibration.log'),
+    )
+    seconds.append(loop_seconds(train_dir))
+  per_step = (seconds[1] - seconds[0]) / (
+    CALIBRATION_STEPS[1] - CALIBRATION_STEPS[0]
+  )
+  # Compilation noise can make the difference tiny or negative.
+  per_step = max(per_step, seconds[1] / CALIBRATION_STEPS[1] / 4)
+  cache[tag] = per_step
+  utils.save_json(path, cache)
+  return per_step
+
+
+def load_scene(gin_files, data_dir):
+  """The test split and the defocus ground truth, as eval.py loads them."""
+  gin.clear_config()
+  gin.parse_config_files_and_bindings(
+    [os.path.join(common.REPO, g) for g in gin_files],
+    [f"Config.data_dir = '{data_dir}'"],
+  )
+  config = configs.Config()
+  return datasets.load_dataset('test', config), datasets.load_defocus(config)
+
+
+def true_depths(test, defocus, data_dir):
+  """[M, H, W] z-depth (file units, NaN: no surface) of each defocus frame."""
+  if getattr(test, 'depths', None) is not None:
+    depths = test.depths[defocus.pose_indices] / defocus.scene_scale
+  else:
+    depths = np.stack(
+      [
+        np.load(os.path.join(data_dir, 'depth', f'image{i:03d}.npy'))
+        for i in defocus.pose_indices
+      ]
+    )
+  return np.where(depths > 0, depths, np.nan)
+
+
+def test_index_of(test, defocus):
+  """For each defocus frame, the index of its pose in the test split."""
+  rows = getattr(test, 'poses_bounds_indices', None)
+  if rows is None:
+    return np.asarray(defocus.pose_indices)
+  lookup = {int(r): i for i, r in enumerate(rows)}
+  return np.array([lookup[int(p)] for p in defocus.pose_indices])
+
+
+def _psnr(a, b, mask=None):
+  if mask is not None:
+    if not mask.any():
+      return float('nan')
+    a, b = a[mask], b[mask]
+  return float(image.compute_psnr(a, b))
+
+
+def _read(path):
+  return iio.imread(path)[..., :3].astype(np.float32) / 255.0
+
+
+def score_run(train_dir, step, test, defocus, data_dir) -> dict:
+  """The floor, own-A = 0 and CoC-band scores of one evaluated run."""
+  eval_dir = os.path.join(train_dir, 'eval')
+  stem = lambda n: os.path.splitext(n)[0]  # noqa: E731
+  idx = test_index_of(test, defocus)
+  depths = true_depths(test, defocus, data_dir)
+  floor, own, bands = [], [], {b: ([], []) for b in COC_BANDS}
+  for m, name in enumerate(defocus.names):
+    truth = defocus.images[m]
+    sharp = test.images[idx[m]]
+    a0 = _read(
+      os.path.join(eval_dir, f'step_{step}', stem(test.names[idx[m]]) + '.png')
+    )
+    rendered = _read(
+      os.path.join(eval_dir, f'step_{step}_defocus', stem(name) + '.png')
+    )
+    floor.append(_psnr(sharp, truth))
+    own.append(_psnr(a0, truth))
+    z = depths[m]
+    coc = (
+      defocus.apertures_file[m]
+      * np.abs(defocus.focus_dists_file[m] - z)
+      / defocus.focus_dists_file[m]
+      * defocus.focal
+      / z
+    )
+    for lo, hi in COC_BANDS:
+      mask = (coc >= lo) & (coc < hi)
+      err = (rendered - truth)[mask]
+      bands[(lo, hi)][0].append(float(np.sum(err**2)))
+      bands[(lo, hi)][1].append(err.size)
+  out = {
+    'floor_psnr': float(np.mean(floor)),
+    'own_a0_psnr': float(np.mean(own)),
+  }
+  for (lo, hi), (sse, count) in bands.items():
+    key = f'coc_{int(lo)}_{12 if hi == np.inf else int(hi)}_psnr'
+    total = sum(count)
+    out[key] = (
+      float(-10 * np.log10(sum(sse) / total)) if total else float('nan')
+    )
+    out[key.replace('_psnr', '_pixels')] = int(total // 3)
+  return out
+
+
+def run_one(name, overlays, scene, args) -> dict | None:
+  """Trains, evaluates and scores one config on one scene."""
+  data_dir = os.path.join(args.data_root, scene)
+  layout = scene_layout(data_dir)
+  gin_files = [BASE_GIN[layout]] + overlays
+  train_dir = os.path.join(args.work_dir, f'{name}_{scene}')
+  result_path = os.path.join(train_dir, 'unseen_result.json')
+  if os.path.isfile(result_path):
+    result = utils.load_json(result_path)
+    if result.get('budget_s') == args.budget_s:
+      return result
+  per_step = calibrate(gin_files, data_dir, args.work_dir, f'{name}_{layout}')
+  steps = max(100, int(args.budget_s / per_step) // 100 * 100)
+  bindings = [f'Config.max_steps = {steps}', 'Config.eval_every = 0']
+  curve_path = os.path.join(train_dir, 'curve.json')
+  curve = utils.load_json(curve_path) if os.path.isfile(curve_path) else []
+  done = {p['step'] for p in curve}
+  for frac in STAGES:
+    stage = max(1, int(round(frac * steps)))
+    if stage in done:
+      continue
+    common.train(
+      gin_files,
+      bindings + [f'Config.stop_at_step = {stage}'],
+      data_dir,
+      train_dir,
+      log=os.path.join(train_dir + '.log'),
+      resume=True,
+    )
+    last = frac == STAGES[-1]
+    metrics = common.run_eval(
+      gin_files, bindings, data_dir, train_dir, defocus=last
+    )
+    curve.append(
+      {
+        'step': stage,
+        'train_seconds': loop_seconds(train_dir),
+        'psnr': metrics['psnr'],
+        'ssim': metrics['ssim'],
+      }
+    )
+    utils.save_json(curve_path, curve)
+  metrics = common.finished_eval(train_dir, steps)
+  if metrics is None:
+    metrics = common.run_eval(
+      gin_files, bindings, data_dir, train_dir, defocus=True
+    )
+  test, defocus = load_scene(gin_files, data_dir)
+  result = {
+    'config': name,
+    'scene': scene,
+    'layout': layout,
+    'gin_configs': gin_files,
+    'budget_s': args.budget_s,
+    'seconds_per_step_calibrated': per_step,
+    'steps': steps,
+    'train_seconds': loop_seconds(train_dir),
+    'num_params': metrics['num_params'],
+    'psnr': metrics['psnr'],
+    'ssim': metrics['ssim'],
+    'defocus_psnr': metrics['defocus']['psnr'],
+    'defocus_ssim': metrics['defocus']['ssim'],
+    'curve': curve,
+  }
+  result.update(score_run(train_dir, steps, test, defocus, data_dir))
+  result['defocus_gain_db'] = result['defocus_psnr'] - result['own_a0_psnr']
+  utils.save_json(result_path, result)
+  return result
+
+
+def summarise(results: list[dict]) -> dict:
+  """Mean and std over scenes of every metric, for one config."""
+  out = {}
+  for key in METRICS:
+    values = np.array([r[key] for r in results], np.float64)
+    out[key] = {
+      'mean': float(np.nanmean(values)),
+      'std': float(np.nanstd(values)),
+    }
+  out['scenes'] = [r['scene'] for r in results]
+  return out
+
+
+def plot(report, path):
+  """Test PSNR at A = 0 over training time: mean over scenes with a band."""
+  import matplotlib  # noqa: PLC0415
+
+  matplotlib.use('Agg')
+  import matplotlib.pyplot as plt  # noqa: PLC0415
+
+  fig, ax = plt.subplots(figsize=(6, 4))
+  for name, runs in report['runs'].items():
+    if not runs:
+      continue
+    curves = [r['curve'] for r in runs]
+    n = min(len(c) for c in curves)
+    t = np.mean([[p['train_seconds'] for p in c[:n]] for c in curves], 0)
+    p = np.array([[q['psnr'] for q in c[:n]] for c in curves])
+    line = ax.plot(t, p.mean(0), 'o-', label=f'{name} (mean of {len(runs)})')
+    ax.fill_between(
+      t,
+      p.mean(0) - p.std(0),
+      p.mean(0) + p.std(0),
+      alpha=0.2,
+      color=line[0].get_color(),
+    )
+    for c in p:
+      ax.plot(t, c, ':', color=line[0].get_color(), alpha=0.5)
+  ax.set_xlabel('training-loop time (s, 2 CPU cores)')
+  ax.set_ylabel('test PSNR at A = 0 (dB)')
+  ax.set_title('Validation set of unseen scenes (dotted: each scene)')
+  ax.grid(alpha=0.3)
+  ax.legend()
+  fig.tight_layout()
+  fig.savefig(path, dpi=110)
+  plt.close(fig)
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+  parser.add_argument('--configs', default='default,mipnerf')
+  parser.add_argument('--scenes', default=','.join(SCENES))
+  parser.add_argument(
+    '--data_root', default=os.path.join(common.REPO, 'data', 'validation')
+  )
+  parser.add_argument('--budget_s', type=float, default=900.0)
+  parser.add_argument('--work_dir', default='/tmp/nerfocus_unseen')
+  parser.add_argument('--name', default='unseen_scenes')
+  args = parser.parse_args()
+  os.chdir(common.REPO)  # gin includes are relative to the repository.
+  config_files = parse_configs(args.configs)
+  scenes, missing = [], []
+  for scene in filter(None, args.scenes.split(',')):
+    ok = os.path.isfile(os.path.join(args.data_root, scene, 'scene_info.json'))
+    (scenes if ok else missing).append(scene)
+  for scene in missing:
+    print(
+      f'{os.path.join(args.data_root, scene)}: scene missing (no '
+      'scene_info.json); going on without it. Make it with '
+      'tools/make_validation_set.py',
+      file=sys.stderr,
+    )
+  if not scenes:
+    raise SystemExit(f'{args.data_root}: no validation scene found')
+  os.makedirs(args.work_dir, exist_ok=True)
+  report = {
+    'command': 'python benchmarks/unseen_scenes.py ' + ' '.join(sys.argv[1:]),
+    'machine': common.machine(),
+    'budget_s': args.budget_s,
+    'scenes': scenes,
+    'missing_scenes': missing,
+    'configs': config_files,
+    'runs': {},
+    'summary': {},
+  }
+  for name, overlays in config_files.items():
+    runs = []
+    for scene in scenes:
+      print(f'{name} on {scene} ...', flush=True)
+      result = run_one(name, overlays, scene, args)
+      runs.append(result)
+      print(
+        f'  {scene}: A = 0 {result["psnr"]:.2f} dB, defocus '
+        f'{result["defocus_psnr"]:.2f} dB ({result["steps"]} steps, '
+        f'{result["train_seconds"]:.0f} s)',
+        flush=True,
+      )
+    report['runs'][name] = runs
+    report['summary'][name] = summarise(runs)
+  os.makedirs(common.RESULTS, exist_ok=True)
+  utils.save_json(os.path.join(common.RESULTS, f'{args.name}.json'), report)
+  plot(report, os.path.join(common.RESULTS, f'{args.name}.png'))
+  print(f'wrote benchmarks/results/{args.name}.json and .png')
+
+
+if __name__ == '__main__':
+  main()
