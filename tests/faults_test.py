@@ -112,44 +112,6 @@ def test_sigterm_saves_and_says_where(tiny_scene, tmp_path):
   assert os.path.join(train_dir, 'checkpoints') in err
 
 
-def test_truncated_newest_checkpoint_resumes_from_the_previous(
-  tiny_scene, straight, tmp_path
-):
-  damaged = str(tmp_path / 'damaged')
-  shutil.copytree(straight, damaged)
-  newest = os.path.join(damaged, 'checkpoints', str(STEPS))
-  files = sorted(
-    (
-      os.path.join(root, name)
-      for root, _, names in os.walk(newest)
-      for name in names
-    ),
-    key=os.path.getsize,
-  )
-  for path in files[-3:]:  # A partial copy: the three largest cut short.
-    os.truncate(path, 100)
-  proc = subprocess.run(
-    _cmd(tiny_scene, damaged), env=_env(), capture_output=True, text=True
-  )
-  assert proc.returncode == 0, proc.stderr
-  assert 'Traceback' not in proc.stderr
-  lines = [
-    line for line in proc.stderr.splitlines() if 'cannot be read' in line
-  ]
-  assert len(lines) == 1, proc.stderr
-  assert lines[0].startswith(f'checkpoint {STEPS} in {newest} cannot be read')
-  ckpt = os.path.join(damaged, 'checkpoints')
-  assert lines[0].endswith(f'moved to {ckpt}/corrupt-{STEPS}')
-  assert f'resuming from step {STEPS - 1}' in proc.stderr
-  assert sorted(os.listdir(ckpt)) == ['39', '40', 'corrupt-40']
-  # Step 40 again, from 39: what the uninterrupted run has at 40.
-  step_a, a = _final_params(straight)
-  step_b, b = _final_params(damaged)
-  assert step_a == step_b == STEPS
-  for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-    np.testing.assert_allclose(x, y, atol=1e-6, rtol=0)
-
-
 def _wait_for_lock(proc, train_dir, timeout=120):
   """Waits until proc holds train_dir's lock (its pid is in the file)."""
   path = os.path.join(train_dir, cli.LOCK_FILE)
@@ -163,12 +125,29 @@ def _wait_for_lock(proc, train_dir, timeout=120):
   raise AssertionError(f'{proc.pid} never locked {train_dir}')
 
 
-def test_a_second_trainer_on_one_dir_exits_and_the_first_finishes(
-  tiny_scene, tmp_path
-):
-  train_dir = str(tmp_path / 'run')
-  cmd = _cmd(tiny_scene, train_dir)
-  cmd[-2] = '--gin_bindings=Config.max_steps = 20'
+@pytest.fixture(scope='module')
+def damaged_resume(tiny_scene, straight, tmp_path_factory):
+  """A copy of straight with its newest checkpoint cut short, resumed.
+
+  While the resuming train.py holds the lock (paused, so that it cannot
+  finish first), a second train.py is started on the same directory. One
+  pair of runs serves the tests of both behaviours.
+  """
+  damaged = str(tmp_path_factory.mktemp('faults') / 'damaged')
+  shutil.copytree(straight, damaged)
+  newest = os.path.join(damaged, 'checkpoints', str(STEPS))
+  files = sorted(
+    (
+      os.path.join(root, name)
+      for root, _, names in os.walk(newest)
+      for name in names
+    ),
+    key=os.path.getsize,
+  )
+  for path in files[-3:]:  # A partial copy: the three largest cut short.
+    os.truncate(path, 100)
+  num_events = len(_events(damaged))
+  cmd = _cmd(tiny_scene, damaged)
   first = subprocess.Popen(
     cmd,
     env=_env(),
@@ -177,8 +156,7 @@ def test_a_second_trainer_on_one_dir_exits_and_the_first_finishes(
     text=True,
   )
   try:
-    _wait_for_lock(first, train_dir)
-    # Paused, the first cannot finish before the second has tried.
+    _wait_for_lock(first, damaged)
     first.send_signal(signal.SIGSTOP)
     start = time.time()
     second = subprocess.run(
@@ -190,19 +168,61 @@ def test_a_second_trainer_on_one_dir_exits_and_the_first_finishes(
   finally:
     if first.poll() is None:
       first.kill()
+  return {
+    'dir': damaged,
+    'new_events': len(_events(damaged)) - num_events,
+    'first': (first.pid, first.returncode, first_err),
+    'second': second,
+    'second_seconds': seconds,
+  }
+
+
+def _events(train_dir):
+  return [f for f in os.listdir(train_dir) if f.startswith('events.out')]
+
+
+def test_truncated_newest_checkpoint_resumes_from_the_previous(
+  straight, damaged_resume
+):
+  damaged = damaged_resume['dir']
+  _, returncode, err = damaged_resume['first']
+  assert returncode == 0, err
+  assert 'Traceback' not in err
+  lines = [line for line in err.splitlines() if 'cannot be read' in line]
+  assert len(lines) == 1, err
+  ckpt = os.path.join(damaged, 'checkpoints')
+  assert lines[0].startswith(
+    f'checkpoint {STEPS} in {ckpt}/{STEPS} cannot be read ('
+  )
+  assert lines[0].endswith(f'moved to {ckpt}/corrupt-{STEPS}')
+  assert f'resuming from step {STEPS - 1}' in err
+  assert sorted(os.listdir(ckpt)) == ['39', '40', 'corrupt-40']
+  # Step 40 again, from 39: what the uninterrupted run has at 40.
+  step_a, a = _final_params(straight)
+  step_b, b = _final_params(damaged)
+  assert step_a == step_b == STEPS
+  for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+    np.testing.assert_allclose(x, y, atol=1e-6, rtol=0)
+
+
+def test_a_second_trainer_on_one_dir_exits_and_the_first_finishes(
+  damaged_resume,
+):
+  pid, returncode, err = damaged_resume['first']
+  second = damaged_resume['second']
   assert second.returncode != 0
   assert 'Traceback' not in second.stderr
-  last = second.stderr.strip().splitlines()[-1]
-  assert last == (
-    f'train.py: error: {train_dir} is in use by another train.py (process '
-    f'{first.pid} on {os.uname().nodename}); wait for it to end or use '
-    'another --train_dir'
+  assert second.stderr.strip().splitlines()[-1] == (
+    f'train.py: error: {damaged_resume["dir"]} is in use by another '
+    f'train.py (process {pid} on {os.uname().nodename}); wait for it to '
+    'end or use another --train_dir'
   )
-  assert seconds < 60  # Start-up only (imports); it trains nothing.
-  assert first.returncode == 0, first_err
-  assert 'done: step 20' in first_err
-  events = [f for f in os.listdir(train_dir) if f.startswith('events.out')]
-  assert len(events) == 1
+  # Start-up only (imports, a loaded machine); it trains nothing.
+  assert damaged_resume['second_seconds'] < 60
+  assert returncode == 0, err
+  assert f'done: step {STEPS}' in err
+  # The second wrote no event file (nor anything else but its error).
+  assert damaged_resume['new_events'] == 1
 
 
 def test_the_lock_dies_with_its_holder(tmp_path):
