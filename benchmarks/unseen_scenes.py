@@ -6,13 +6,19 @@
 
 The yardstick every CPU default is chosen on (README, 'Choosing defaults').
 Each config trains on every scene of the validation set
-(tools/make_validation_set.py) for the same wall-clock budget: a short
-calibration (two runs of CALIBRATION_STEPS, whose loop-time difference
-cancels compilation) measures the config's seconds per step on each layout,
-and the run gets budget / that many steps, so its learning-rate schedule
-ends with the budget. It trains in STAGES of its steps (Config.stop_at_step,
-one schedule) and is scored on the test split after each (the curve); the
-last stage is also scored on the thin-lens ground truth (eval.py --defocus).
+(tools/make_validation_set.py) for the same budget of training time: a short
+calibration (two runs of CALIBRATION_STEPS, whose difference cancels
+start-up and compilation) measures the config's seconds per step on each
+layout, and the run gets budget / that many steps, so its learning-rate
+schedule ends with the budget. Time is the train.py processes' CPU time
+(user + system) divided by the machine's cores: on an idle machine that is
+about the wall-clock time (both cores busy), and unlike wall-clock time it
+hardly changes when other work shares the machine, so configs measured at
+different times get comparable budgets. Wall-clock loop times
+(TRAIN_DIR/timing.json) are reported beside it. A run trains in STAGES of
+its steps (Config.stop_at_step, one schedule) and is scored on the test
+split after each (the curve); the last stage is also scored on the thin-lens
+ground truth (eval.py --defocus).
 Reported per scene and as mean +/- std over scenes:
 
 * A = 0 PSNR / SSIM on the all-in-focus test views;
@@ -33,6 +39,8 @@ and NAME.png.
 
 import argparse
 import os
+import resource
+import shutil
 import sys
 
 import gin
@@ -108,6 +116,15 @@ def loop_seconds(train_dir: str) -> float:
   return float(sum(r['seconds'] for r in runs))
 
 
+def timed_train(gin_files, bindings, data_dir, train_dir, log) -> float:
+  """Runs (or resumes) train.py; returns its CPU seconds / cores."""
+  before = resource.getrusage(resource.RUSAGE_CHILDREN)
+  common.train(gin_files, bindings, data_dir, train_dir, log=log, resume=True)
+  after = resource.getrusage(resource.RUSAGE_CHILDREN)
+  cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+  return cpu / os.cpu_count()
+
+
 def calibrate(gin_files, data_dir, work_dir, tag) -> float:
   """Seconds per training step of a config on a scene's layout (cached)."""
   path = os.path.join(work_dir, 'calibration.json')
@@ -117,19 +134,23 @@ def calibrate(gin_files, data_dir, work_dir, tag) -> float:
   seconds = []
   for steps in CALIBRATION_STEPS:
     train_dir = os.path.join(work_dir, 'calibration', f'{tag}_{steps}')
-    common.train(
-      gin_files,
-      [f'Config.max_steps = {steps}', 'Config.eval_every = 0'],
-      data_dir,
-      train_dir,
-      log=os.path.join(work_dir, 'calibration.log'),
+    if os.path.isdir(train_dir):
+      shutil.rmtree(train_dir)
+    seconds.append(
+      timed_train(
+        gin_files,
+        [f'Config.max_steps = {steps}', 'Config.eval_every = 0'],
+        data_dir,
+        train_dir,
+        os.path.join(work_dir, 'calibration.log'),
+      )
     )
-    seconds.append(loop_seconds(train_dir))
   per_step = (seconds[1] - seconds[0]) / (
     CALIBRATION_STEPS[1] - CALIBRATION_STEPS[0]
   )
   # Compilation noise can make the difference tiny or negative.
   per_step = max(per_step, seconds[1] / CALIBRATION_STEPS[1] / 4)
+  print(f'  {tag}: {per_step * 1000:.1f} ms per step (CPU s / cores)')
   cache[tag] = per_step
   utils.save_json(path, cache)
   return per_step
@@ -247,14 +268,14 @@ def run_one(name, overlays, scene, args) -> dict | None:
     stage = max(1, int(round(frac * steps)))
     if stage in done:
       continue
-    common.train(
+    cpu_seconds = timed_train(
       gin_files,
       bindings + [f'Config.stop_at_step = {stage}'],
       data_dir,
       train_dir,
-      log=os.path.join(train_dir + '.log'),
-      resume=True,
+      train_dir + '.log',
     )
+    spent = curve[-1]['train_seconds'] if curve else 0.0
     last = frac == STAGES[-1]
     metrics = common.run_eval(
       gin_files, bindings, data_dir, train_dir, defocus=last
@@ -262,7 +283,8 @@ def run_one(name, overlays, scene, args) -> dict | None:
     curve.append(
       {
         'step': stage,
-        'train_seconds': loop_seconds(train_dir),
+        'train_seconds': spent + cpu_seconds,
+        'wall_loop_seconds': loop_seconds(train_dir),
         'psnr': metrics['psnr'],
         'ssim': metrics['ssim'],
       }
@@ -282,7 +304,8 @@ def run_one(name, overlays, scene, args) -> dict | None:
     'budget_s': args.budget_s,
     'seconds_per_step_calibrated': per_step,
     'steps': steps,
-    'train_seconds': loop_seconds(train_dir),
+    'train_seconds': curve[-1]['train_seconds'],
+    'wall_loop_seconds': loop_seconds(train_dir),
     'num_params': metrics['num_params'],
     'psnr': metrics['psnr'],
     'ssim': metrics['ssim'],
@@ -334,7 +357,7 @@ def plot(report, path):
     )
     for c in p:
       ax.plot(t, c, ':', color=line[0].get_color(), alpha=0.5)
-  ax.set_xlabel('training-loop time (s, 2 CPU cores)')
+  ax.set_xlabel('training time (train.py CPU s / cores)')
   ax.set_ylabel('test PSNR at A = 0 (dB)')
   ax.set_title('Validation set of unseen scenes (dotted: each scene)')
   ax.grid(alpha=0.3)
