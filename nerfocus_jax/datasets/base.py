@@ -630,8 +630,10 @@ def load_capture_image(
   return downsample(to_rgb(img, white_bkgd), todo)
 
 
-def holdout_indices(num: int, llffhold: int, split: str, where: str):
-  """Every llffhold-th image (0, llffhold, ...) is test (and val), llffhold.
+def holdout_indices(
+  num: int, llffhold: int, split: str, where: str
+) -> np.ndarray:
+  """Every llffhold-th image (0, llffhold, ...) is test and val, as LLFF.
 
   Args:
     num: number of images in the capture.
@@ -727,6 +729,83 @@ def bounds_from_points(
   )
 
 
+def axes_centre(c2ws: np.ndarray) -> Optional[np.ndarray]:
+  """The point nearest to every camera's optical axis (least squares).
+
+  Args:
+    c2ws: [N, 3, 4] camera-to-world matrices, NeRF convention.
+
+  Returns:
+    [3] the point, or None where the axes are (nearly) parallel.
+  """
+  origins = c2ws[:, :3, 3].astype(np.float64)
+  axes = -c2ws[:, :3, 2].astype(np.float64)
+  axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+  # sum_i (I - a_i a_i^T) c = sum_i (I - a_i a_i^T) o_i.
+  proj = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
+  lhs, rhs = proj.sum(0), (proj @ origins[:, :, None]).sum(0)[:, 0]
+  eig = np.linalg.eigvalsh(lhs)
+  # Near-parallel axes leave the system (nearly) singular along them.
+  if eig[0] < 1e-2 * eig[-1]:
+    return None
+  return np.linalg.solve(lhs, rhs)
+
+
+# A capture whose viewing directions spread by more than this (median angle
+# to the mean direction) is object-centred: its render path is an orbit.
+_ORBIT_SPREAD_DEG = 30.0
+
+
+def capture_render_path(
+  c2ws: np.ndarray, near: float, far: float, n_frames: int
+) -> np.ndarray:
+  """A render path for a capture in its own world frame.
+
+  Object-centred captures (viewing directions spread by more than 30 degrees
+  around their mean, axes meeting in front of the cameras) get an orbit
+  around the point nearest to all optical axes, at the median camera
+  distance and mean elevation, about the cameras' mean up vector.
+  Forward-facing ones get the LLFF spiral (camera_utils.generate_spiral_path)
+  computed in the recentred frame and mapped back.
+
+  Args:
+    c2ws: [N, 3, 4] camera-to-world matrices, NeRF convention.
+    near: the capture's near bound.
+    far: the capture's far bound.
+    n_frames: number of poses.
+
+  Returns:
+    [n_frames, 3, 4] float32 camera-to-world matrices.
+  """
+  c2ws = np.asarray(c2ws, np.float64)[:, :3, :4]
+  backs = c2ws[:, :3, 2] / np.linalg.norm(c2ws[:, :3, 2], axis=-1)[:, None]
+  mean_back = backs.sum(0)
+  mean_back /= max(np.linalg.norm(mean_back), 1e-12)
+  spread = np.rad2deg(np.median(np.arccos(np.clip(backs @ mean_back, -1, 1))))
+  centre = axes_centre(c2ws) if spread > _ORBIT_SPREAD_DEG else None
+  if centre is not None:
+    # The axes must meet in front of the cameras (depth > 0 along -z).
+    in_front = np.mean(np.sum((centre - c2ws[:, :3, 3]) * -backs, -1)) > 0
+    centre = centre if in_front else None
+  if centre is not None:
+    up = c2ws[:, :3, 1].sum(0)
+    up /= max(np.linalg.norm(up), 1e-12)
+    offsets = c2ws[:, :3, 3] - centre
+    dists = np.linalg.norm(offsets, axis=-1)
+    elevation = np.rad2deg(
+      np.mean(np.arcsin(np.clip(offsets @ up / dists, -1, 1)))
+    )
+    return camera_utils.generate_circle_poses(
+      n_frames, float(np.median(dists)), float(elevation), centre, up
+    )
+  recentred, transform = camera_utils.recenter_poses(c2ws)
+  bounds = np.tile([near, far], (c2ws.shape[0], 1))
+  path = camera_utils.generate_spiral_path(recentred, bounds, n_frames)
+  bottom = np.broadcast_to([0.0, 0.0, 0.0, 1.0], (n_frames, 1, 4))
+  full = np.concatenate([path.astype(np.float64), bottom], axis=1)
+  return (np.linalg.inv(transform) @ full)[:, :3, :4].astype(np.float32)
+
+
 def bounds_from_cameras(c2ws: np.ndarray, where: str) -> SceneBounds:
   """near/far and box from the cameras alone (an object-centred capture).
 
@@ -749,20 +828,13 @@ def bounds_from_cameras(c2ws: np.ndarray, where: str) -> SceneBounds:
       without points): bounds cannot be derived from the cameras.
   """
   origins = c2ws[:, :3, 3].astype(np.float64)
-  axes = -c2ws[:, :3, 2].astype(np.float64)
-  axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
-  # sum_i (I - a_i a_i^T) c = sum_i (I - a_i a_i^T) o_i.
-  proj = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
-  lhs, rhs = proj.sum(0), (proj @ origins[:, :, None]).sum(0)[:, 0]
-  eig = np.linalg.eigvalsh(lhs)
-  # Near-parallel axes leave the system (nearly) singular along them.
-  if eig[0] < 1e-2 * eig[-1]:
+  centre = axes_centre(c2ws)
+  if centre is None:
     raise DataError(
       f"{where}: the cameras' optical axes do not meet (a forward-facing "
       'capture?), so near/far cannot come from the cameras: add a sparse '
       'point cloud (ply_file_path / points3D)'
     )
-  centre = np.linalg.solve(lhs, rhs)
   dists = np.linalg.norm(origins - centre, axis=-1)
   radius = 0.5 * float(np.median(dists))
   near = max(float(dists.min()) - radius, 0.05 * float(dists.min()))

@@ -124,7 +124,9 @@ def camera_params(
   return intr, dist
 
 
-def cam_from_world_to_c2w(rotation: np.ndarray, translation: np.ndarray):
+def cam_from_world_to_c2w(
+  rotation: np.ndarray, translation: np.ndarray
+) -> np.ndarray:
   """A COLMAP world-to-camera pose (OpenCV axes) as a NeRF c2w matrix.
 
   Args:
@@ -164,6 +166,7 @@ def _pose_of(image: Any) -> Any:
 
 
 def _is_registered(image: Any) -> bool:
+  """Whether a pycolmap Image has a pose (has_pose, or registered before)."""
   if hasattr(image, 'has_pose'):
     has_pose = image.has_pose
     return bool(has_pose() if callable(has_pose) else has_pose)
@@ -171,6 +174,7 @@ def _is_registered(image: Any) -> bool:
 
 
 def _model_name(camera: Any) -> str:
+  """A pycolmap Camera's model name, e.g. 'OPENCV'."""
   model = camera.model
   return getattr(model, 'name', None) or str(camera.model_name)
 
@@ -180,7 +184,8 @@ class Colmap(base.Dataset):
 
   Attributes (besides Dataset's): intrinsics [N, 4], distortion [N, 5] or
   None, render_intrinsics [4], camera_ids [N] (COLMAP camera of each image),
-  bounds (base.SceneBounds), model_dir.
+  bounds (base.SceneBounds), model_dir, all_camtoworlds [R, 3, 4] (every
+  image's pose, for spiral_path).
   """
 
   def _load(self, config: Any):
@@ -252,6 +257,7 @@ class Colmap(base.Dataset):
     self.names = [images[i].name for i in indices]
     self.camera_ids = np.array([images[i].camera_id for i in indices])
     self.camtoworlds = c2ws[indices].astype(np.float32)
+    self.all_camtoworlds = c2ws.astype(np.float32)
     self.intrinsics = (intrinsics[indices] / factor).astype(np.float32)
     self.distortion = (
       distortion[indices].astype(np.float32) if np.any(distortion) else None
@@ -283,6 +289,16 @@ class Colmap(base.Dataset):
         list(self.names),
         allow_unknown_focus=config.learn_focus,
       )
+
+  def spiral_path(self, n_frames: int = 120) -> np.ndarray:
+    """render.py's default path (--mode=path): base.capture_render_path.
+
+    An orbit for object-centred captures, the LLFF spiral for forward-facing
+    ones, over all the capture's cameras: [n_frames, 3, 4].
+    """
+    return base.capture_render_path(
+      self.all_camtoworlds, self.near, self.far, n_frames
+    )
 
   @staticmethod
   def load_defocus(config: Any) -> Optional[base.DefocusSet]:

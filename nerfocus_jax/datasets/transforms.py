@@ -328,7 +328,8 @@ class Transforms(base.Dataset):
   None, render_intrinsics [4] (the split's first camera, for new poses),
   masks [N, H, W] float32 in [0, 1] (1 = use the pixel) or None,
   frame_indices [N] (each image's frame in transforms.json), bounds
-  (base.SceneBounds: near, far, box, rule).
+  (base.SceneBounds: near, far, box, rule), all_camtoworlds [R, 3, 4] (every
+  frame's pose, for spiral_path).
   """
 
   def _load(self, config: Any):
@@ -400,6 +401,7 @@ class Transforms(base.Dataset):
       self.masks = None
     self.names = [os.path.basename(p) for p in image_paths]
     self.camtoworlds = c2ws[indices].astype(np.float32)
+    self.all_camtoworlds = c2ws.astype(np.float32)
     scale = np.array([1.0 / factor] * 4)
     self.intrinsics = (intrinsics[indices] * scale).astype(np.float32)
     self.distortion = (
@@ -425,6 +427,16 @@ class Transforms(base.Dataset):
         [f'frame {i}' for i in indices],
         allow_unknown_focus=config.learn_focus,
       )
+
+  def spiral_path(self, n_frames: int = 120) -> np.ndarray:
+    """render.py's default path (--mode=path): base.capture_render_path.
+
+    An orbit for object-centred captures, the LLFF spiral for forward-facing
+    ones, over all the capture's cameras: [n_frames, 3, 4].
+    """
+    return base.capture_render_path(
+      self.all_camtoworlds, self.near, self.far, n_frames
+    )
 
   @staticmethod
   def load_defocus(config: Any) -> Optional[base.DefocusSet]:
