@@ -6,8 +6,7 @@ per vertex of an n_l^3 lattice over the scene's box, read by trilinear
 interpolation. A level whose (n_l + 1)^3 vertices fit the table size T is
 indexed densely (one entry per vertex, no collisions); finer levels hash
 vertex (x, y, z) to (x * 1 ^ y * 2654435761 ^ z * 805459861) mod T. All
-levels live in one table, concatenated (offsets in GridLayout), so a query
-is one gather.
+levels live in one table parameter, concatenated (offsets in GridLayout).
 
 Made scale-aware as in Zip-NeRF (Barron et al. 2023, Sec. 3):
 * multisampling: each frustum is read at K = 6 points, a hexagonal spiral
@@ -171,6 +170,33 @@ _CORNERS = np.array(
 )  # [8, 3]: corner offsets, x fastest.
 
 
+def _level_corners(
+  x: jax.Array, res: int, size: int, dense: bool
+) -> tuple[jax.Array, jax.Array]:
+  """A level's rows (from its own first entry) and trilinear weights.
+
+  Returns:
+    indices [..., 8] int32 in [0, size) and weights [..., 8].
+  """
+  pos = x * res
+  # Clip the cell so x = 1 interpolates inside the last cell.
+  base = jnp.clip(jnp.floor(pos), 0, res - 1)
+  frac = pos - base
+  corners = base.astype(jnp.int32)[..., None, :] + _CORNERS  # [..., 8, 3]
+  w = jnp.where(_CORNERS, frac[..., None, :], 1 - frac[..., None, :])
+  if dense:
+    idx = dense_indices(corners, res)
+  else:
+    idx = hash_indices(corners, size)
+  return idx, jnp.prod(w, axis=-1)
+
+
+def _levels(layout: GridLayout):
+  return zip(
+    layout.resolutions, layout.sizes, layout.offsets, layout.dense, strict=True
+  )
+
+
 def corner_indices_and_weights(
   x: jax.Array, layout: GridLayout
 ) -> tuple[jax.Array, jax.Array]:
@@ -185,21 +211,10 @@ def corner_indices_and_weights(
     [..., L, 8] (summing to 1 over the corners).
   """
   indices, weights = [], []
-  for res, size, offset, dense in zip(
-    layout.resolutions, layout.sizes, layout.offsets, layout.dense, strict=True
-  ):
-    pos = x * res
-    # Clip the cell so x = 1 interpolates inside the last cell.
-    base = jnp.clip(jnp.floor(pos), 0, res - 1)
-    frac = pos - base
-    corners = base.astype(jnp.int32)[..., None, :] + _CORNERS  # [..., 8, 3]
-    w = jnp.where(_CORNERS, frac[..., None, :], 1 - frac[..., None, :])
-    if dense:
-      idx = dense_indices(corners, res)
-    else:
-      idx = hash_indices(corners, size)
+  for res, size, offset, dense in _levels(layout):
+    idx, w = _level_corners(x, res, size, dense)
     indices.append(idx + offset)
-    weights.append(jnp.prod(w, axis=-1))
+    weights.append(w)
   return jnp.stack(indices, axis=-2), jnp.stack(weights, axis=-2)
 
 
@@ -207,6 +222,12 @@ def interpolate(
   table: jax.Array, x: jax.Array, layout: GridLayout
 ) -> jax.Array:
   """Trilinear interpolation of every level at points.
+
+  One gather per level from that level's slice of the table: on the CPU
+  this measured about 10% faster, forward and backward, than one gather of
+  all levels' rows from the whole table, and 7% faster than jnp.take with
+  clipping (benchmarks/grid_speed.py notes; a bfloat16 table was 11%
+  slower).
 
   Args:
     table: [E, F] the concatenated table (E = layout.num_entries).
@@ -217,10 +238,15 @@ def interpolate(
     [..., L, F] features.
   """
   x = jnp.clip(x, 0.0, 1.0)
-  indices, weights = corner_indices_and_weights(x, layout)
-  # One gather over all levels; indices are in range by construction.
-  values = table.at[indices].get(mode='promise_in_bounds')  # [..., L, 8, F]
-  return jnp.sum(weights[..., None] * values, axis=-2)
+  feats = []
+  for res, size, offset, dense in _levels(layout):
+    idx, w = _level_corners(x, res, size, dense)
+    # Indices are in range by construction: skip the bounds handling.
+    values = (
+      table[offset : offset + size].at[idx].get(mode='promise_in_bounds')
+    )  # [..., 8, F]
+    feats.append(jnp.sum(w[..., None] * values, axis=-2))
+  return jnp.stack(feats, axis=-2)
 
 
 def downweights(scale: jax.Array, resolutions: tuple[int, ...]) -> jax.Array:

@@ -106,6 +106,9 @@ class Grid(nn.Module):
     num_multisamples: 6 (Zip-NeRF's hexagonal multisampling of each
       frustum over the composite cone) or 1 (the frustum's mean, downweighted
       by the covariance's RMS standard deviation).
+    coarse_multisamples: the same for the coarse levels (which only place
+      the fine samples), or None for num_multisamples; 1 saves most of
+      their cost.
     scale_mult: each multisample's standard deviation as a fraction of its
       distance from the axis (Zip-NeRF's unscented_scale_mult).
     init_range: the table starts uniform in [-init_range, init_range].
@@ -121,17 +124,19 @@ class Grid(nn.Module):
   box_center: tuple[float, float, float] = (0.0, 0.0, 0.0)
   box_half_size: float = 2.0
   num_multisamples: int = 6
+  coarse_multisamples: Optional[int] = None
   scale_mult: float = 0.5
   init_range: float = 1e-4
   scene_sized: bool = True
 
   def setup(self):
     """Validates the options and creates the table."""
-    if self.num_multisamples not in grid.MULTISAMPLE_COUNTS:
-      raise ValueError(
-        f'Grid.num_multisamples must be one of {grid.MULTISAMPLE_COUNTS}, '
-        f'got {self.num_multisamples}'
-      )
+    for name in ('num_multisamples', 'coarse_multisamples'):
+      value = getattr(self, name)
+      if value is not None and value not in grid.MULTISAMPLE_COUNTS:
+        raise ValueError(
+          f'Grid.{name} must be one of {grid.MULTISAMPLE_COUNTS}, got {value}'
+        )
     if not self.box_half_size > 0:
       raise ValueError(
         f'Grid.box_half_size must be > 0, got {self.box_half_size}'
@@ -165,6 +170,7 @@ class Grid(nn.Module):
     t_focus: jax.Array,
     gaussians: tuple[jax.Array, jax.Array],
     lens_model: str,
+    is_coarse: bool = False,
   ) -> tuple[jax.Array, jax.Array]:
     """Features of each frustum, and the part of it inside the box.
 
@@ -178,11 +184,15 @@ class Grid(nn.Module):
       t_focus: [..., 1] ray parameter of the focal plane.
       gaussians: the frustums' means [..., n, 3] and diagonal covs [..., n, 3].
       lens_model: 'diameter_sum' or 'variance_sum'.
+      is_coarse: a coarse level (static; see coarse_multisamples).
 
     Returns:
       features [..., n, L * F] and inside [..., n] in [0, 1].
     """
-    if self.num_multisamples == 1:
+    count = self.num_multisamples
+    if is_coarse and self.coarse_multisamples is not None:
+      count = self.coarse_multisamples
+    if count == 1:
       means, covs = gaussians
       points = means[..., None, :]
       scales = grid.gaussian_scale(covs)[..., None]
@@ -337,6 +347,7 @@ class Model(nn.Module):
         lens_model=self.lens_model,
       )
       inside = None
+      is_coarse = level < len(self.num_samples) - 1
       if self.encoding == 'grid':
         grid_key, rng = random_split(rng)
         p0, p1 = grid.pixel_terms(radii, self.ray_shape)
@@ -350,6 +361,7 @@ class Model(nn.Module):
           t_focus,
           (means, covs),
           self.lens_model,
+          is_coarse,
         )
       elif self.encoding == 'ipe':
         x = coord.integrated_pos_enc(
@@ -359,7 +371,6 @@ class Model(nn.Module):
         x = coord.pos_enc(
           means, self.min_deg_point, self.max_deg_point, append_identity=False
         )
-      is_coarse = level < len(self.num_samples) - 1
       mlp = self.coarse_mlp if (is_coarse and self.coarse_mlp) else self.mlp
       rgb, density = mlp(x, view_enc)
       if inside is not None:

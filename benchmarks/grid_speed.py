@@ -1,0 +1,231 @@
+"""Grid field speed: train step over the field's own forward+backward.
+
+  python benchmarks/grid_speed.py [--configs=ipe,grid,grid_k1] [--repeats=N]
+
+For each config, on the demo scene's real training rays (one in-process
+CPU device): the jitted P-training step's time; the field alone at the
+same shapes (value_and_grad of the encoding and the MLPs on the step's
+sample shapes: for the grid, the table read at the multisample points with
+their downweights, then the head; for the IPE MLP, the MLPs on encoded
+inputs as benchmarks/step_speed.py does); their ratio; train and render
+rays/s; parameter counts. Writes benchmarks/results/grid_speed.json.
+"""
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from nerfocus_jax import configs  # noqa: E402
+from nerfocus_jax import datasets  # noqa: E402
+from nerfocus_jax import grid  # noqa: E402
+from nerfocus_jax import models  # noqa: E402
+from nerfocus_jax import train_utils  # noqa: E402
+
+DEMO = 'gin_configs/demo.gin'
+GRID = 'gin_configs/fields/grid.gin'
+CONFIGS = {
+  'ipe': ([DEMO], []),
+  'grid': ([DEMO, GRID], []),
+  'grid_k1': ([DEMO, GRID], ['Grid.num_multisamples = 1']),
+  'grid_k6_both': ([DEMO, GRID], ['Grid.coarse_multisamples = None']),
+}
+
+
+def time_fn(fn, repeats):
+  """Median seconds per call of fn() (which must block), after warm-up."""
+  fn()
+  fn()
+  times = []
+  for _ in range(repeats):
+    start = time.perf_counter()
+    fn()
+    times.append(time.perf_counter() - start)
+  return float(np.median(times))
+
+
+def _field_inputs(model, batch, rng):
+  """Per level: the field's inputs at the train step's shapes."""
+  inputs = []
+  for level, n in enumerate(model.num_samples):
+    if model.encoding == 'grid':
+      module = models.Grid()
+      k = module.num_multisamples
+      coarse = level < len(model.num_samples) - 1
+      if coarse and module.coarse_multisamples is not None:
+        k = module.coarse_multisamples
+      half = module.box_half_size
+      pts = rng.uniform(-half, half, (batch, n, k, 3))
+      scales = rng.uniform(0, 0.01 * half, (batch, n, k))
+      inputs.append(
+        (jnp.asarray(pts, jnp.float32), jnp.asarray(scales, jnp.float32))
+      )
+    else:
+      feat = 2 * 3 * (model.max_deg_point - model.min_deg_point)
+      x = rng.normal(size=(batch, n, feat))
+      inputs.append((jnp.asarray(x, jnp.float32), None))
+  return inputs
+
+
+def field_fwd_bwd(model, params, batch, rng):
+  """value_and_grad of the field alone (encoding + MLPs), and its args."""
+  view_feat = 3 + 2 * 3 * model.deg_view if model.deg_view > 0 else 0
+  v = jnp.asarray(rng.normal(size=(batch, view_feat)), jnp.float32)
+  v = v if view_feat else None
+  inputs = _field_inputs(model, batch, rng)
+  mlps = []
+  for level in range(len(model.num_samples)):
+    coarse = level < len(model.num_samples) - 1 and model.coarse_net_depth > 0
+    if coarse:
+      mlps.append(
+        (
+          models.MLP(
+            net_depth=model.coarse_net_depth,
+            net_width=model.coarse_net_width,
+          ),
+          'coarse_mlp',
+        )
+      )
+    else:
+      mlps.append((models.MLP(), 'mlp'))
+  grid_module = models.Grid() if model.encoding == 'grid' else None
+  layout = None
+  if grid_module is not None:
+    layout = grid.make_layout(
+      grid_module.num_levels,
+      grid_module.log2_table_size,
+      grid_module.num_features,
+      grid_module.min_resolution,
+      grid_module.max_resolution,
+    )
+
+  def loss(p):
+    total = 0.0
+    for (mlp, name), (x, scales) in zip(mlps, inputs, strict=True):
+      if grid_module is not None:
+        x, inside = grid.encode(
+          p['grid']['table'],
+          x,
+          scales,
+          layout,
+          jnp.asarray(grid_module.box_center, jnp.float32),
+          grid_module.box_half_size,
+        )
+      rgb, density = mlp.apply({'params': p[name]}, x, v)
+      if grid_module is not None:
+        density = density * inside
+      total = total + jnp.mean(rgb**2) + jnp.mean(density)
+    return total
+
+  fn = jax.jit(jax.value_and_grad(loss))
+  return lambda: jax.block_until_ready(fn(params))
+
+
+def measure(name, gin_files, bindings, repeats, data_dir):
+  """Times the train step, the field alone and rendering for one config."""
+  with tempfile.TemporaryDirectory() as tmp:
+    configs.parse_gin(gin_files, bindings, data_dir=data_dir, train_dir=tmp)
+    config = configs.load_config()
+    dataset = datasets.load_dataset('train', config)
+    sizing = train_utils.configure_grid(config, dataset, write=True)
+    model, state, lr_fn = train_utils.create_train_state(
+      jax.random.PRNGKey(0), dataset, config
+    )
+    data = jax.device_put(train_utils.make_train_data(dataset, config))
+  batch = config.batch_size
+  train_step = jax.jit(
+    train_utils.create_train_step(
+      model,
+      config.__class__(**{**config.__dict__, 'disable_jit': True}),
+      lr_fn,
+    )
+  )
+  rng = np.random.default_rng(0)
+  num_pixels = data.rays.origins.shape[0]
+  holder = {'state': state, 'rng': jax.random.PRNGKey(1), 'step': 0}
+
+  def run_step():
+    holder['step'] += 1
+    indices = np.random.default_rng([0, holder['step']]).integers(
+      0, num_pixels, batch, np.int32
+    )
+    holder['state'], stats, holder['rng'] = train_step(
+      holder['rng'], holder['state'], data, indices
+    )
+    jax.block_until_ready(stats['loss'])
+
+  step_time = time_fn(run_step, repeats)
+  field_time = time_fn(
+    field_fwd_bwd(model, holder['state'].params, batch, rng), repeats
+  )
+  render_fn = train_utils.create_render_fn(model, config)
+  chunk = config.render_chunk_size
+  render_rays = jax.tree.map(lambda x: x[:chunk], data.rays)
+
+  def run_render():
+    jax.block_until_ready(render_fn(holder['state'].params, render_rays))
+
+  render_time = time_fn(run_render, max(3, repeats // 3))
+  params = holder['state'].params
+  result = {
+    'config': name,
+    'gin_files': gin_files,
+    'bindings': bindings,
+    'batch_size': batch,
+    'num_samples': list(model.num_samples),
+    'num_params': models.num_params(params),
+    'grid_params': models.num_params(params.get('grid', {})),
+    'train_step_s': step_time,
+    'field_fwd_bwd_s': field_time,
+    'step_over_field': step_time / field_time,
+    'train_rays_per_s': batch / step_time,
+    'render_rays_per_s': chunk / render_time,
+  }
+  if sizing is not None:
+    result['grid_sizing'] = sizing
+  return result
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument('--configs', default='ipe,grid,grid_k1,grid_k6_both')
+  parser.add_argument('--repeats', type=int, default=10)
+  parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
+  parser.add_argument('--out', default='benchmarks/results')
+  args = parser.parse_args()
+  results = []
+  for name in args.configs.split(','):
+    gin_files, bindings = CONFIGS[name]
+    result = measure(name, gin_files, bindings, args.repeats, args.data_dir)
+    results.append(result)
+    print(json.dumps(result), flush=True)
+  by_name = {r['config']: r for r in results}
+  if 'ipe' in by_name:
+    for r in results:
+      r['train_rays_over_ipe'] = (
+        r['train_rays_per_s'] / by_name['ipe']['train_rays_per_s']
+      )
+  os.makedirs(args.out, exist_ok=True)
+  report = {
+    'command': ' '.join(['python'] + sys.argv),
+    'machine': f'{platform.machine()}, {os.cpu_count()} cores, '
+    f'{len(jax.devices())} {jax.devices()[0].platform} device(s) in process '
+    '(shared with other jobs: compare ratios within this run)',
+    'jax': jax.__version__,
+    'results': results,
+  }
+  with open(os.path.join(args.out, 'grid_speed.json'), 'w') as f:
+    json.dump(report, f, indent=2)
+
+
+if __name__ == '__main__':
+  main()
