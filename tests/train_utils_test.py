@@ -1,5 +1,7 @@
 """Tests for train_utils.py: the jitted P-training step and rendering."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -167,3 +169,14 @@ def test_step_with_subapertures_trains(debug_config):
     )
     assert int(stats['finite']) == 1
   assert int(state.step) == 2
+
+
+def test_configure_grid_only_acts_for_a_scene_sized_grid(debug_config):
+  config = debug_config()
+  dataset = datasets.load_dataset('train', config)
+  assert train_utils.configure_grid(config, dataset, write=True) is None
+  config = debug_config("Model.encoding = 'grid'", 'Grid.scene_sized = False')
+  assert train_utils.configure_grid(config, dataset, write=True) is None
+  assert not os.path.exists(
+    os.path.join(config.train_dir, train_utils.GRID_SIZING_FILE)
+  )
