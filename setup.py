@@ -20,6 +20,8 @@ setuptools.setup(
     'absl-py>=1.4.0',
     'tensorboardX>=2.6',
     'tqdm>=4.60',
+    # view.py's browser viewer.
+    'viser>=1.1',
   ],
   extras_require={
     'test': [
@@ -29,6 +31,8 @@ setuptools.setup(
       'ruff>=0.6',
       # The COLMAP loader's tests run in CI.
       'pycolmap>=3.11',
+      # The viewer's headless browser test (skips without Chromium).
+      'selenium>=4.20',
     ],
     'bench': ['matplotlib>=3.7'],
     # The COLMAP loader (Config.dataset_loader = 'colmap') reads models
