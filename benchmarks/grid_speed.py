@@ -108,7 +108,7 @@ def field_fwd_bwd(model, params, batch, rng):
       grid_module.max_resolution,
     )
 
-  def loss(p):
+  def loss(p, inputs, v):
     total = 0.0
     for (mlp, name), (x, scales) in zip(mlps, inputs, strict=True):
       if grid_module is not None:
@@ -126,11 +126,12 @@ def field_fwd_bwd(model, params, batch, rng):
       total = total + jnp.mean(rgb**2) + jnp.mean(density)
     return total
 
+  # Inputs are arguments, not constants XLA could fold into the program.
   fn = jax.jit(jax.value_and_grad(loss))
-  return lambda: jax.block_until_ready(fn(params))
+  return lambda: jax.block_until_ready(fn(params, inputs, v))
 
 
-def measure(name, gin_files, bindings, repeats, data_dir):
+def measure(name, gin_files, bindings, repeats, data_dir, render_chunk):
   """Times the train step, the field alone and rendering for one config."""
   with tempfile.TemporaryDirectory() as tmp:
     configs.parse_gin(gin_files, bindings, data_dir=data_dir, train_dir=tmp)
@@ -168,7 +169,7 @@ def measure(name, gin_files, bindings, repeats, data_dir):
     field_fwd_bwd(model, holder['state'].params, batch, rng), repeats
   )
   render_fn = train_utils.create_render_fn(model, config)
-  chunk = config.render_chunk_size
+  chunk = render_chunk
   render_rays = jax.tree.map(lambda x: x[:chunk], data.rays)
 
   def run_render():
@@ -188,6 +189,7 @@ def measure(name, gin_files, bindings, repeats, data_dir):
     'field_fwd_bwd_s': field_time,
     'step_over_field': step_time / field_time,
     'train_rays_per_s': batch / step_time,
+    'render_chunk': chunk,
     'render_rays_per_s': chunk / render_time,
   }
   if sizing is not None:
@@ -200,12 +202,15 @@ def main():
   parser.add_argument('--configs', default='ipe,grid,grid_k1,grid_k6_both')
   parser.add_argument('--repeats', type=int, default=10)
   parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
+  parser.add_argument('--render_chunk', type=int, default=1024)
   parser.add_argument('--out', default='benchmarks/results')
   args = parser.parse_args()
   results = []
   for name in args.configs.split(','):
     gin_files, bindings = CONFIGS[name]
-    result = measure(name, gin_files, bindings, args.repeats, args.data_dir)
+    result = measure(
+      name, gin_files, bindings, args.repeats, args.data_dir, args.render_chunk
+    )
     results.append(result)
     print(json.dumps(result), flush=True)
   by_name = {r['config']: r for r in results}
