@@ -34,9 +34,9 @@ from nerfocus_jax import utils
 _CV_TO_GL = np.diag([1.0, -1.0, -1.0])
 # Rendered opacity above which a pixel shows a surface.
 SURFACE_ACC = 0.5
-# Target largest circle of confusion of the default aperture, pixels (as
-# render.py's default).
-DEFAULT_MAX_COC_PX = 10.0
+# Circle of confusion of the default aperture at the near end of the view's
+# depth range, pixels (the far end blurs less).
+DEFAULT_NEAR_COC_PX = 4.0
 # Smallest image height of a resolution level, pixels.
 MIN_LEVEL_HEIGHT = 16
 
@@ -226,11 +226,10 @@ def metric_depth(out: dict, dataset: Any) -> np.ndarray:
 
 
 def default_lens(depth: np.ndarray, focal_px: float) -> tuple[float, float]:
-  """A starting aperture and focus for a view (render.py's defaults).
+  """A starting aperture and focus for a view.
 
   Focus at the middle of the 2nd-98th percentile depth range; the aperture
-  blurs the far end of it DEFAULT_MAX_COC_PX pixels wide when focused at
-  the near end.
+  blurs its near end DEFAULT_NEAR_COC_PX pixels wide.
 
   Args:
     depth: [H, W] metric depth, NaN where no surface.
@@ -242,10 +241,12 @@ def default_lens(depth: np.ndarray, focal_px: float) -> tuple[float, float]:
   values = depth[np.isfinite(depth)]
   if values.size == 0:
     return 0.0, 1.0
-  lo, hi = np.percentile(values, [2, 98])
-  spread = max(float(hi - lo), 1e-6)
-  aperture = DEFAULT_MAX_COC_PX * float(lo) * float(hi) / (focal_px * spread)
-  return aperture, 0.5 * float(lo + hi)
+  lo, hi = (float(v) for v in np.percentile(values, [2, 98]))
+  focus = 0.5 * (lo + hi)
+  # CoC at depth z (LENS_AND_DATA.md): A |l - z| / l * f / z pixels.
+  spread = max(focus - lo, 1e-6 * focus)
+  aperture = DEFAULT_NEAR_COC_PX * focus * lo / (focal_px * spread)
+  return aperture, focus
 
 
 def ray_to_pixel(

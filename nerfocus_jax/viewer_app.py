@@ -13,7 +13,6 @@ import math
 import os
 import socket
 import threading
-import time
 from typing import Any
 from typing import Optional
 
@@ -437,7 +436,6 @@ class ViewerApp:
   def _on_frame(self, frame: viewer.Frame):
     with self._lock:
       self.frame = frame
-      self.frame_time = time.time()
     self._show(frame)
     height, width = frame.depth.shape
     levels = len(self.renderer.levels)

@@ -416,18 +416,30 @@ def test_view_py_starts_serves_and_stops(run_dir, tiny_scene):
 def test_view_py_bad_input(tiny_scene, tmp_path):
   empty = str(tmp_path / 'empty_run')
   os.makedirs(empty)
-  proc = run_tool('view.py', *tool_args(tiny_scene, empty, '--port=0'))
-  assert proc.returncode == 2
-  assert 'no checkpoint found' in proc.stderr
-  assert 'Traceback' not in proc.stderr
+  env = dict(os.environ, JAX_PLATFORMS='cpu')
   with socket.socket() as taken:
     taken.bind(('127.0.0.1', 0))
     taken.listen()
     port = taken.getsockname()[1]
-    proc = run_tool('view.py', *tool_args(tiny_scene, empty, f'--port={port}'))
-  assert proc.returncode == 2
-  assert f'port {port} on 127.0.0.1 is in use' in proc.stderr
-  assert 'Traceback' not in proc.stderr
+    # Both at once: each is mostly Python start-up.
+    procs = [
+      subprocess.Popen(
+        [sys.executable, os.path.join(REPO, 'view.py'), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+      )
+      for args in (
+        tool_args(tiny_scene, empty, '--port=0'),
+        tool_args(tiny_scene, empty, f'--port={port}'),
+      )
+    ]
+    results = [(p.communicate(timeout=300)[1], p.returncode) for p in procs]
+  (no_checkpoint, rc_empty), (in_use, rc_port) = results
+  assert rc_empty == 2 and 'no checkpoint found' in no_checkpoint
+  assert rc_port == 2 and f'port {port} on 127.0.0.1 is in use' in in_use
+  assert 'Traceback' not in no_checkpoint + in_use
 
 
 # -- A real browser.
