@@ -39,6 +39,10 @@ SURFACE_ACC = 0.5
 DEFAULT_NEAR_COC_PX = 4.0
 # Smallest image height of a resolution level, pixels.
 MIN_LEVEL_HEIGHT = 16
+# Most rays per render call: a change waits for the chunk in progress, so
+# this bounds the delay of the next preview (about 0.1 s for demo.gin's
+# field on 2 loaded CPU cores; smaller calls were no slower per ray there).
+MAX_VIEWER_CHUNK = 1024
 
 
 class CancelledError(Exception):
@@ -124,6 +128,8 @@ def level_chunk_size(
 
   One compiled program per level, whatever the canvas later does: a wider
   canvas renders in more chunks of the same shape, a narrower one pads.
+  The cap is MAX_VIEWER_CHUNK, or render_chunk_size (the memory bound)
+  where that is smaller.
 
   Args:
     height: the level's image height, pixels.
@@ -132,10 +138,10 @@ def level_chunk_size(
     num_devices: devices of the mesh (the chunk must divide by it).
 
   Returns:
-    A multiple of num_devices, at most render_chunk_size rounded up to one.
+    A multiple of num_devices, at most the cap rounded up to one.
   """
   h, w = level_size(height, aspect)
-  rays = min(h * w, int(render_chunk_size))
+  rays = min(h * w, int(render_chunk_size), MAX_VIEWER_CHUNK)
   return -(-rays // num_devices) * num_devices
 
 

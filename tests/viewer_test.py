@@ -157,7 +157,8 @@ def test_resolution_levels_and_chunks():
     chunk = viewer.level_chunk_size(height, 1.5, 4096, 2)
     assert chunk % 2 == 0 and chunk <= 4096
   assert viewer.level_chunk_size(16, 1.0, 4096, 1) == 256
-  assert viewer.level_chunk_size(128, 1.0, 4096, 1) == 4096
+  assert viewer.level_chunk_size(128, 1.0, 4096, 1) == viewer.MAX_VIEWER_CHUNK
+  assert viewer.level_chunk_size(128, 1.0, 512, 1) == 512
 
 
 def test_focus_from_pixel_and_fallback():
