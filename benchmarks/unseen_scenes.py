@@ -66,6 +66,7 @@ CONFIGS = {
   'default': [],
   'mipnerf': ['gin_configs/baselines/mipnerf.gin'],
   'grid': ['gin_configs/fields/grid.gin'],
+  'grid_means': ['gin_configs/fields/grid_means.gin'],
 }
 SCENES = ('object_1', 'object_2', 'forward_3', 'forward_4')
 CALIBRATION_STEPS = (100, 400)
