@@ -55,6 +55,51 @@ def load_json(path: str) -> Any:
     raise DataError(str(e).splitlines()[0]) from e
 
 
+def load_frames_json(
+  path: str, matrix_shapes: tuple[tuple[int, int], ...] = ((4, 4),)
+) -> dict[str, Any]:
+  """Reads a transforms-style JSON object and checks its frames.
+
+  Every frame must be an object with "file_path" and a numeric
+  "transform_matrix" of one of matrix_shapes.
+
+  Args:
+    path: the JSON file.
+    matrix_shapes: the accepted transform_matrix shapes.
+
+  Returns:
+    The parsed object.
+  """
+  meta = load_json(path)
+  if not isinstance(meta, dict):
+    raise DataError(
+      f'{path}: expected a JSON object, got {type(meta).__name__}'
+    )
+  frames = meta.get('frames')
+  if frames is None:
+    raise DataError(f'{path}: missing "frames"')
+  if not isinstance(frames, list) or not frames:
+    raise DataError(f'{path}: "frames" must be a non-empty list')
+  for i, frame in enumerate(frames):
+    if not isinstance(frame, dict):
+      raise DataError(f'{path}: frame {i} is not an object')
+    for key in ('file_path', 'transform_matrix'):
+      if key not in frame:
+        raise DataError(f'{path}: frame {i} is missing "{key}"')
+    try:
+      mat = np.array(frame['transform_matrix'], dtype=np.float64)
+    except (TypeError, ValueError):
+      raise DataError(
+        f'{path}: frame {i} "transform_matrix" is not a numeric matrix'
+      ) from None
+    if mat.shape not in matrix_shapes:
+      raise DataError(
+        f'{path}: frame {i} "transform_matrix" must be 4x4, got shape '
+        f'{mat.shape}'
+      )
+  return meta
+
+
 def load_image(path: str) -> np.ndarray:
   """Reads an image as float32 [H, W, C] in [0, 1] (C = 3 or 4)."""
   if not os.path.isfile(path):
@@ -841,3 +886,26 @@ def bounds_from_cameras(c2ws: np.ndarray, where: str) -> SceneBounds:
   far = float(dists.max()) + radius
   box = np.stack([centre - radius, centre + radius]).astype(np.float32)
   return SceneBounds(near=near, far=far, box=box, rule='cameras')
+
+
+class CaptureDataset(Dataset):
+  """A user's capture (transforms.json, COLMAP): shared render path, no GT.
+
+  Subclasses set all_camtoworlds [R, 3, 4] (every image's pose) in _load.
+  """
+
+  def spiral_path(self, n_frames: int = 120) -> np.ndarray:
+    """render.py's default path (--mode=path): capture_render_path.
+
+    An orbit for object-centred captures, the LLFF spiral for forward-facing
+    ones, over all the capture's cameras: [n_frames, 3, 4].
+    """
+    return capture_render_path(
+      self.all_camtoworlds, self.near, self.far, n_frames
+    )
+
+  @staticmethod
+  def load_defocus(config: Any) -> Optional[DefocusSet]:
+    """No separate defocus ground truth: lens frames train or test as such."""
+    del config
+    return None

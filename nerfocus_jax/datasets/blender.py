@@ -16,38 +16,12 @@ from nerfocus_jax.datasets import base
 
 def _read_transforms(path: str) -> dict[str, Any]:
   """Reads and validates a transforms_*.json file."""
-  meta = base.load_json(path)
-  if not isinstance(meta, dict):
-    raise base.DataError(
-      f'{path}: expected a JSON object, got {type(meta).__name__}'
-    )
+  meta = base.load_frames_json(path)
   if 'camera_angle_x' not in meta:
     raise base.DataError(f'{path}: missing "camera_angle_x"')
   angle = base.positive_float(meta['camera_angle_x'], path, '"camera_angle_x"')
   if angle >= np.pi:
     raise base.DataError(f'{path}: "camera_angle_x" must be < pi, got {angle}')
-  frames = meta.get('frames')
-  if frames is None:
-    raise base.DataError(f'{path}: missing "frames"')
-  if not isinstance(frames, list) or not frames:
-    raise base.DataError(f'{path}: "frames" must be a non-empty list')
-  for i, frame in enumerate(frames):
-    if not isinstance(frame, dict):
-      raise base.DataError(f'{path}: frame {i} is not an object')
-    for key in ('file_path', 'transform_matrix'):
-      if key not in frame:
-        raise base.DataError(f'{path}: frame {i} is missing "{key}"')
-    try:
-      mat = np.array(frame['transform_matrix'], dtype=np.float64)
-    except (TypeError, ValueError):
-      raise base.DataError(
-        f'{path}: frame {i} "transform_matrix" is not a numeric matrix'
-      ) from None
-    if mat.shape != (4, 4):
-      raise base.DataError(
-        f'{path}: frame {i} "transform_matrix" must be 4x4, got shape '
-        f'{mat.shape}'
-      )
   return meta
 
 

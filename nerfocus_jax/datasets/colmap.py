@@ -28,7 +28,6 @@ skip).
 
 import os
 from typing import Any
-from typing import Optional
 
 import numpy as np
 
@@ -179,7 +178,7 @@ def _model_name(camera: Any) -> str:
   return getattr(model, 'name', None) or str(camera.model_name)
 
 
-class Colmap(base.Dataset):
+class Colmap(base.CaptureDataset):
   """A COLMAP sparse model and images/ (see the module docstring).
 
   Attributes (besides Dataset's): intrinsics [N, 4], distortion [N, 5] or
@@ -289,19 +288,3 @@ class Colmap(base.Dataset):
         list(self.names),
         allow_unknown_focus=config.learn_focus,
       )
-
-  def spiral_path(self, n_frames: int = 120) -> np.ndarray:
-    """render.py's default path (--mode=path): base.capture_render_path.
-
-    An orbit for object-centred captures, the LLFF spiral for forward-facing
-    ones, over all the capture's cameras: [n_frames, 3, 4].
-    """
-    return base.capture_render_path(
-      self.all_camtoworlds, self.near, self.far, n_frames
-    )
-
-  @staticmethod
-  def load_defocus(config: Any) -> Optional[base.DefocusSet]:
-    """No separate defocus ground truth for COLMAP captures."""
-    del config
-    return None

@@ -245,34 +245,7 @@ def frame_camera(
 
 def _read_meta(path: str) -> dict[str, Any]:
   """Reads transforms.json and checks its frames' required keys."""
-  meta = base.load_json(path)
-  if not isinstance(meta, dict):
-    raise base.DataError(
-      f'{path}: expected a JSON object, got {type(meta).__name__}'
-    )
-  frames = meta.get('frames')
-  if frames is None:
-    raise base.DataError(f'{path}: missing "frames"')
-  if not isinstance(frames, list) or not frames:
-    raise base.DataError(f'{path}: "frames" must be a non-empty list')
-  for i, frame in enumerate(frames):
-    if not isinstance(frame, dict):
-      raise base.DataError(f'{path}: frame {i} is not an object')
-    for key in ('file_path', 'transform_matrix'):
-      if key not in frame:
-        raise base.DataError(f'{path}: frame {i} is missing "{key}"')
-    try:
-      mat = np.array(frame['transform_matrix'], dtype=np.float64)
-    except (TypeError, ValueError):
-      raise base.DataError(
-        f'{path}: frame {i} "transform_matrix" is not a numeric matrix'
-      ) from None
-    if mat.shape not in ((4, 4), (3, 4)):
-      raise base.DataError(
-        f'{path}: frame {i} "transform_matrix" must be 4x4, got shape '
-        f'{mat.shape}'
-      )
-  return meta
+  return base.load_frames_json(path, matrix_shapes=((4, 4), (3, 4)))
 
 
 def _split_indices(
@@ -321,7 +294,7 @@ def _split_indices(
   return indices
 
 
-class Transforms(base.Dataset):
+class Transforms(base.CaptureDataset):
   """nerfstudio / instant-ngp transforms.json (see the module docstring).
 
   Attributes (besides Dataset's): intrinsics [N, 4], distortion [N, 5] or
@@ -427,19 +400,3 @@ class Transforms(base.Dataset):
         [f'frame {i}' for i in indices],
         allow_unknown_focus=config.learn_focus,
       )
-
-  def spiral_path(self, n_frames: int = 120) -> np.ndarray:
-    """render.py's default path (--mode=path): base.capture_render_path.
-
-    An orbit for object-centred captures, the LLFF spiral for forward-facing
-    ones, over all the capture's cameras: [n_frames, 3, 4].
-    """
-    return base.capture_render_path(
-      self.all_camtoworlds, self.near, self.far, n_frames
-    )
-
-  @staticmethod
-  def load_defocus(config: Any) -> Optional[base.DefocusSet]:
-    """No separate defocus ground truth: lens frames train or test as such."""
-    del config
-    return None
