@@ -69,7 +69,9 @@ CONFIGS = {
   'grid_means': ['gin_configs/fields/grid_means.gin'],
 }
 SCENES = ('object_1', 'object_2', 'forward_3', 'forward_4')
-CALIBRATION_STEPS = (100, 400)
+# Their difference (800 steps, ~20 s) must dwarf the noise in start-up and
+# compilation time on a shared machine; (100, 400) let it halve or double.
+CALIBRATION_STEPS = (200, 1000)
 STAGES = (0.25, 0.5, 1.0)
 COC_BANDS = ((0.0, 2.0), (2.0, 6.0), (6.0, np.inf))
 METRICS = (
