@@ -51,6 +51,23 @@ def step_speed_section(report):
   return lines + ['']
 
 
+def grid_speed_section(report):
+  """The grid field's step against its own forward+backward, beside IPE."""
+  lines = ['## Grid field speed against the IPE MLP', ''] + _header(report)
+  lines += [
+    '| config | params | batch | step / field fwd+bwd | train rays/s | '
+    'x IPE | render rays/s |',
+    '|---|---|---|---|---|---|---|',
+  ]
+  for r in report['results']:
+    lines.append(
+      f'| {r["config"]} | {r["num_params"]:,} | {r["batch_size"]} | '
+      f'{r["step_over_field"]:.2f}x | {r["train_rays_per_s"]:,.0f} | '
+      f'{r["train_rays_over_ipe"]:.2f} | {r["render_rays_per_s"]:,.0f} |'
+    )
+  return lines + ['']
+
+
 def speed_accuracy_section(report, name):
   lines = [f'## Speed against accuracy ({name})', ''] + _header(report)
   lines += [f'![speed and accuracy](benchmarks/results/{name}.png)', '']
@@ -407,6 +424,9 @@ def main():
   report = _load('step_speed')
   if report:
     lines += step_speed_section(report)
+  report = _load('grid_speed')
+  if report:
+    lines += grid_speed_section(report)
   for name in sorted(os.listdir(common.RESULTS)):
     if name.startswith('speed_accuracy') and name.endswith('.json'):
       stem = name[: -len('.json')]
