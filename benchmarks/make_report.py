@@ -101,8 +101,9 @@ def unseen_section(report, name):
   lines += _header(report)
   lines += [
     f'Every config trained for the same budget of {report["budget_s"]:.0f} s '
-    'of training loop per scene (steps from a calibration of its seconds '
-    'per step); scenes: ' + ', '.join(report['scenes']) + '.',
+    'of training time per scene (train.py CPU seconds / cores; steps from a '
+    'calibration of its seconds per step, "train s" is what it used); '
+    'scenes: ' + ', '.join(report['scenes']) + '.',
     '',
   ]
   if report.get('missing_scenes'):
