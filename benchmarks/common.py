@@ -58,6 +58,12 @@ def train(
   return time.time() - start
 
 
+def loop_seconds(train_dir: str) -> float:
+  """Training-loop seconds train.py recorded in TRAIN_DIR/timing.json."""
+  runs = utils.load_json(os.path.join(train_dir, 'timing.json'))
+  return float(sum(r['seconds'] for r in runs))
+
+
 def finished_eval(train_dir, step):
   """The metrics eval.py --defocus wrote for train_dir at step, or None."""
   path = os.path.join(train_dir, 'eval', 'metrics.json')

@@ -43,7 +43,6 @@ import resource
 import shutil
 import sys
 
-import gin
 import imageio.v3 as iio
 import numpy as np
 
@@ -113,12 +112,6 @@ def scene_layout(data_dir: str) -> str:
   return utils.load_json(os.path.join(data_dir, 'scene_info.json'))['layout']
 
 
-def loop_seconds(train_dir: str) -> float:
-  """Training-loop seconds train.py recorded in TRAIN_DIR/timing.json."""
-  runs = utils.load_json(os.path.join(train_dir, 'timing.json'))
-  return float(sum(r['seconds'] for r in runs))
-
-
 def timed_train(gin_files, bindings, data_dir, train_dir, log) -> float:
   """Runs (or resumes) train.py; returns its CPU seconds / cores."""
   before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -161,12 +154,10 @@ def calibrate(gin_files, data_dir, work_dir, tag) -> float:
 
 def load_scene(gin_files, data_dir):
   """The test split and the defocus ground truth, as eval.py loads them."""
-  gin.clear_config()
-  gin.parse_config_files_and_bindings(
-    [os.path.join(common.REPO, g) for g in gin_files],
-    [f"Config.data_dir = '{data_dir}'"],
+  configs.parse_gin(
+    [os.path.join(common.REPO, g) for g in gin_files], [], data_dir=data_dir
   )
-  config = configs.Config()
+  config = configs.load_config()
   return datasets.load_dataset('test', config), datasets.load_defocus(config)
 
 
@@ -287,7 +278,7 @@ def run_one(name, overlays, scene, args) -> dict | None:
       {
         'step': stage,
         'train_seconds': spent + cpu_seconds,
-        'wall_loop_seconds': loop_seconds(train_dir),
+        'wall_loop_seconds': common.loop_seconds(train_dir),
         'psnr': metrics['psnr'],
         'ssim': metrics['ssim'],
       }
@@ -308,7 +299,7 @@ def run_one(name, overlays, scene, args) -> dict | None:
     'seconds_per_step_calibrated': per_step,
     'steps': steps,
     'train_seconds': curve[-1]['train_seconds'],
-    'wall_loop_seconds': loop_seconds(train_dir),
+    'wall_loop_seconds': common.loop_seconds(train_dir),
     'num_params': metrics['num_params'],
     'psnr': metrics['psnr'],
     'ssim': metrics['ssim'],
