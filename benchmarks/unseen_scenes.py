@@ -53,6 +53,7 @@ import common  # noqa: E402
 from nerfocus_jax import configs  # noqa: E402
 from nerfocus_jax import datasets  # noqa: E402
 from nerfocus_jax import image  # noqa: E402
+from nerfocus_jax import lens  # noqa: E402
 from nerfocus_jax import models  # noqa: E402, F401 (gin configurables)
 from nerfocus_jax import train_utils  # noqa: E402, F401 (gin configurables)
 from nerfocus_jax import utils  # noqa: E402
@@ -184,11 +185,7 @@ def test_index_of(test, defocus):
   return np.array([lookup[int(p)] for p in defocus.pose_indices])
 
 
-def _psnr(a, b, mask=None):
-  if mask is not None:
-    if not mask.any():
-      return float('nan')
-    a, b = a[mask], b[mask]
+def _psnr(a, b):
   return float(image.compute_psnr(a, b))
 
 
@@ -214,13 +211,13 @@ def score_run(train_dir, step, test, defocus, data_dir) -> dict:
     )
     floor.append(_psnr(sharp, truth))
     own.append(_psnr(a0, truth))
-    z = depths[m]
-    coc = (
-      defocus.apertures_file[m]
-      * np.abs(defocus.focus_dists_file[m] - z)
-      / defocus.focus_dists_file[m]
-      * defocus.focal
-      / z
+    coc = np.asarray(
+      lens.coc_diameter_pixels(
+        depths[m],
+        defocus.apertures_file[m],
+        defocus.focus_dists_file[m],
+        defocus.focal,
+      )
     )
     for lo, hi in COC_BANDS:
       mask = (coc >= lo) & (coc < hi)
