@@ -1,6 +1,7 @@
 """Losses, the optimiser, the jitted P-training step and the render function."""
 
 from collections.abc import Callable
+from collections.abc import Sequence
 import functools
 import os
 import sys
@@ -16,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from nerfocus_jax import blur
 from nerfocus_jax import configs
 from nerfocus_jax import grid
 from nerfocus_jax import image
@@ -38,6 +40,9 @@ class TrainData:
     kernel_logits: [K] log-probabilities of the kernels.
     image_ids: [P] int32 index of each pixel's image in the training split,
       with Config.learn_focus; else None.
+    weights: [K, P] bool loss weights: pixel p trains under kernel k where
+      True (mask_loss_weights), for a dataset with masks; else None (every
+      pixel trains, at no extra cost).
   """
 
   rays: utils.Rays
@@ -45,6 +50,7 @@ class TrainData:
   radius_scales: jax.Array
   kernel_logits: jax.Array
   image_ids: Optional[jax.Array] = None
+  weights: Optional[jax.Array] = None
 
 
 def probs_to_logits(probs: Any, xp: Any = np) -> Any:
@@ -55,12 +61,52 @@ def probs_to_logits(probs: Any, xp: Any = np) -> Any:
   return xp.where(probs > 0, xp.log(xp.maximum(probs, 1e-30)), -1e30)
 
 
+# A mask value at or above this marks a pixel to train on: masks are meant
+# to be binary, and anti-aliased edges, JPEG noise and area downsampling
+# round to the nearer side.
+MASK_THRESHOLD = 0.5
+# Under a blur kernel a pixel trains only where at most this fraction of the
+# kernel's weight around it falls on ignored pixels (so at most 0.1% of its
+# blurred target colour can come from them).
+MASK_BLUR_TOL = 1e-3
+
+
+def mask_loss_weights(
+  masks: np.ndarray, sizes: Sequence[int], shape: str = 'gaussian'
+) -> np.ndarray:
+  """Which pixels train under each kernel of the bank, given the masks.
+
+  A pixel is valid where its mask is >= MASK_THRESHOLD (1 = train on it,
+  0 = ignore it). A blurred target mixes every pixel under the kernel, so
+  under kernel k pixel p trains only if the valid indicator blurred with
+  that kernel (blur.blur_image_stack, borders reflected as the images')
+  is >= 1 - MASK_BLUR_TOL at p: the kernel's support around p lies inside
+  the valid region, up to taps that carry at most 0.1% of its weight in
+  all. Kernel size 1 keeps exactly the valid pixels.
+
+  Args:
+    masks: [N, H, W] float mask values in [0, 1].
+    sizes: [K] odd kernel sizes of the bank, pixels.
+    shape: 'gaussian' or 'disk', the bank's kernel shape.
+
+  Returns:
+    [K, N, H, W] bool: True where the pixel trains under the kernel.
+  """
+  masks = np.asarray(masks)
+  if masks.ndim != 3:
+    raise ValueError(f'masks must be [N, H, W], got shape {masks.shape}')
+  valid = (masks >= MASK_THRESHOLD).astype(np.float32)[..., None]
+  blurred = blur.blur_image_stack(valid, sizes, shape)[..., 0]
+  return blurred >= 1.0 - MASK_BLUR_TOL
+
+
 def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
   """Flattens a training Dataset into TrainData (host arrays).
 
   Args:
     dataset: a datasets.Dataset of the train split, with blurred_images
-      [K, N, H, W, 3] and kernel_variances [K].
+      [K, N, H, W, 3], kernel_variances [K] and, optionally, masks
+      [N, H, W] (then weights come from mask_loss_weights).
     config: supplies blur_kernel_probs and learn_focus.
 
   Returns:
@@ -77,12 +123,25 @@ def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
   if config.learn_focus:
     pixels = dataset.height * dataset.width
     image_ids = np.repeat(np.asarray(dataset.image_indices, np.int32), pixels)
+  weights = None
+  masks = getattr(dataset, 'masks', None)
+  if masks is not None:
+    masks = np.asarray(masks)
+    if masks.shape != dataset.blurred_images.shape[1:4]:
+      raise ValueError(
+        f'masks have shape {masks.shape}, the images '
+        f'{dataset.blurred_images.shape[1:4]}'
+      )
+    weights = mask_loss_weights(
+      masks, dataset.blur_kernel_sizes, dataset.blur_kernel_shape
+    ).reshape(k, -1)
   return TrainData(
     rays=rays,
     images=images,
     radius_scales=scales.astype(np.float32),
     kernel_logits=logits.astype(np.float32),
     image_ids=image_ids,
+    weights=weights,
   )
 
 
@@ -114,7 +173,7 @@ def make_sharded_train_data(
   Args:
     dataset: the train split loaded with image_shard =
       sharded_image_blocks(mesh) (or every image).
-    config: supplies blur_kernel_probs.
+    config: supplies blur_kernel_probs and learn_focus.
     mesh: the 'data' mesh.
 
   Returns:
@@ -125,7 +184,7 @@ def make_sharded_train_data(
   pixels = dataset.height * dataset.width
   per_block = -(-dataset.num_split_images // num_blocks) * pixels
   image_block = np.asarray(dataset.image_indices) % num_blocks
-  ray_blocks, image_blocks, id_blocks = {}, {}, {}
+  ray_blocks, image_blocks, id_blocks, weight_blocks = {}, {}, {}, {}
   for d in parallel.local_blocks(mesh):
     mine = np.flatnonzero(image_block == d)
     if mine.size == 0:
@@ -140,6 +199,8 @@ def make_sharded_train_data(
     image_blocks[d] = host.images[:, pix]
     if host.image_ids is not None:
       id_blocks[d] = host.image_ids[pix]
+    if host.weights is not None:
+      weight_blocks[d] = host.weights[:, pix]
   rays = jax.tree.map(
     lambda *leaves: parallel.assemble_blocks(
       mesh, dict(zip(ray_blocks, leaves, strict=True))
@@ -160,6 +221,9 @@ def make_sharded_train_data(
   image_ids = None
   if id_blocks:
     image_ids = parallel.assemble_blocks(mesh, id_blocks)
+  weights = None
+  if weight_blocks:
+    weights = parallel.assemble_blocks(mesh, weight_blocks, axis=1)
   return ShardedTrainData(
     data=TrainData(
       rays=rays,
@@ -167,6 +231,7 @@ def make_sharded_train_data(
       radius_scales=small[0],
       kernel_logits=small[1],
       image_ids=image_ids,
+      weights=weights,
     ),
     valid=valid,
   )
@@ -250,9 +315,31 @@ def split_rays_aperture(
   )
 
 
-def lossfun_mse(rgb: jax.Array, target: jax.Array) -> jax.Array:
-  """Mean squared error over rays and channels."""
-  return jnp.mean((rgb - target) ** 2)
+def lossfun_mse(
+  rgb: jax.Array, target: jax.Array, weights: Optional[jax.Array] = None
+) -> jax.Array:
+  """Mean squared error over rays and channels, optionally weighted per ray.
+
+  Args:
+    rgb: [..., 3] rendered colours.
+    target: [..., 3] target colours.
+    weights: optional [...] per-ray loss weights (bool or float >= 0); None:
+      every ray counts once.
+
+  Returns:
+    The scalar mean over rays and channels of the squared error; with
+    weights, sum(w * e) / max(sum(w), eps) with e the channel mean of a
+    ray's squared error. Weight-0 rays get exactly zero gradient: their
+    targets are replaced by 0 first, so even non-finite ones cannot leak in.
+  """
+  if weights is None:
+    return jnp.mean((rgb - target) ** 2)
+  weights = weights.astype(rgb.dtype)
+  target = jnp.where(weights[..., None] > 0, target, 0.0)
+  err = jnp.mean((rgb - target) ** 2, axis=-1)
+  # A batch without any weighted ray has loss 0 (and zero gradient), not 0/0.
+  total = jnp.maximum(jnp.sum(weights), jnp.finfo(jnp.float32).eps)
+  return jnp.sum(weights * err) / total
 
 
 def create_optimizer(
@@ -454,10 +541,13 @@ def create_train_step(
   config.train_subapertures > 1 each ray is rendered as that many
   sub-aperture rays (split_rays_aperture) whose colours are averaged. With
   config.learn_focus each ray's focus distance is its image's learned one
-  (learned_focus.apply_to_rays), trained with the scene. The
-  kernel is an array index, so one compiled step serves every kernel. A step
-  whose loss or gradients are not finite leaves the parameters and the
-  optimiser state unchanged (stats['finite'] is 0 then).
+  (learned_focus.apply_to_rays), trained with the scene. With
+  TrainData.weights (a dataset with masks) the loss is the mean over the
+  batch weighted by the drawn kernel's weights (lossfun_mse), so ignored
+  pixels give no gradient. The kernel is an array index, so one compiled
+  step serves every kernel. A step whose loss or gradients are not finite
+  leaves the parameters and the optimiser state unchanged (stats['finite']
+  is 0 then).
 
   Args:
     model: the Model.
@@ -473,18 +563,24 @@ def create_train_step(
   """
 
   def gather(data, kernel, indices):
-    ids = None
+    ids = weights = None
     if sharded_mesh is not None:
       rays = parallel.gather_blocks(sharded_mesh, data.rays, indices)
       images = parallel.gather_blocks(sharded_mesh, data.images, indices, 1)
       if config.learn_focus:
         ids = parallel.gather_blocks(sharded_mesh, data.image_ids, indices)
-      return rays, images[kernel], ids
+      if data.weights is not None:
+        weights = parallel.gather_blocks(
+          sharded_mesh, data.weights, indices, 1
+        )[kernel]
+      return rays, images[kernel], ids, weights
     rays = jax.tree.map(lambda x: x[indices], data.rays)
     if config.learn_focus:
       ids = data.image_ids[indices]
+    if data.weights is not None:
+      weights = data.weights[kernel, indices]
     # One gather (kernel, pixel): never materialise a whole kernel slice.
-    return rays, data.images[kernel, indices], ids
+    return rays, data.images[kernel, indices], ids, weights
 
   def train_step(rng, state, data, indices):
     rng, kernel_key, render_key = jax.random.split(rng, 3)
@@ -492,7 +588,7 @@ def create_train_step(
     kernel = jax.random.categorical(kernel_key, logits)
     if config.learn_focus and data.image_ids is None:
       raise ValueError('Config.learn_focus needs TrainData.image_ids')
-    rays, target, image_ids = gather(data, kernel, indices)
+    rays, target, image_ids, weights = gather(data, kernel, indices)
     radius_scale = data.radius_scales[kernel]
     num_sub = config.train_subapertures
     split_key = None
@@ -517,7 +613,7 @@ def create_train_step(
         rgbs = [out['rgb'].mean(axis=-2) for out in outputs]
       else:
         rgbs = [out['rgb'] for out in outputs]
-      losses = [lossfun_mse(rgb, target) for rgb in rgbs]
+      losses = [lossfun_mse(rgb, target, weights) for rgb in rgbs]
       loss = losses[-1] + config.coarse_loss_mult * sum(losses[:-1])
       return loss, losses
 

@@ -343,6 +343,9 @@ class Dataset:
     blur_kernel_shape: 'gaussian' or 'disk'.
     kernel_variances: [K] float32 per-axis kernel variances, px^2.
     blurred_images: [K, N, H, W, 3] float32 (train split), else None.
+    masks: [N, H, W] float32 per-image masks in [0, 1] (1 = train on the
+      pixel, 0 = ignore it; train_utils.mask_loss_weights), or None (every
+      pixel trains). Set by loaders whose layout has masks.
     num_split_images: number of images in the whole split (also those an
       image_shard left out).
     image_indices: [N] index of each loaded image within the whole split.
@@ -381,6 +384,7 @@ class Dataset:
     self.intrinsics = None
     self.distortion = None
     self.render_intrinsics = None
+    self.masks = None
     self._load(config)
     if not config.use_image_lens:
       self.lens_apertures = self.lens_focus_dists = None
