@@ -133,12 +133,13 @@ def make_layout(
   return layout
 
 
-def dense_indices(corners: jax.Array, resolution: int) -> jax.Array:
+def dense_indices(corners: jax.Array, resolution) -> jax.Array:
   """Row-major index of lattice vertices in a dense level.
 
   Args:
     corners: [..., 3] int32 vertex coordinates in [0, resolution].
-    resolution: cells per side n (n + 1 vertices).
+    resolution: cells per side n (n + 1 vertices), an int or an int32
+      scalar array.
 
   Returns:
     [...] int32 indices in [0, (n + 1)^3).
@@ -147,12 +148,12 @@ def dense_indices(corners: jax.Array, resolution: int) -> jax.Array:
   return corners[..., 0] + side * (corners[..., 1] + side * corners[..., 2])
 
 
-def hash_indices(corners: jax.Array, table_size: int) -> jax.Array:
+def hash_indices(corners: jax.Array, table_size) -> jax.Array:
   """Instant-NGP's spatial hash of lattice vertices (Eq. 4).
 
   Args:
     corners: [..., 3] int32 non-negative vertex coordinates.
-    table_size: T, a power of two.
+    table_size: T, a power of two, an int or an integer scalar array.
 
   Returns:
     [...] int32 indices in [0, T).
@@ -162,7 +163,8 @@ def hash_indices(corners: jax.Array, table_size: int) -> jax.Array:
   h = c[..., 0] * jnp.uint32(HASH_PRIMES[0])
   h = h ^ (c[..., 1] * jnp.uint32(HASH_PRIMES[1]))
   h = h ^ (c[..., 2] * jnp.uint32(HASH_PRIMES[2]))
-  return (h & jnp.uint32(table_size - 1)).astype(jnp.int32)
+  mask = (jnp.asarray(table_size) - 1).astype(jnp.uint32)
+  return (h & mask).astype(jnp.int32)
 
 
 _CORNERS = np.array(
@@ -170,31 +172,46 @@ _CORNERS = np.array(
 )  # [8, 3]: corner offsets, x fastest.
 
 
-def _level_corners(
-  x: jax.Array, res: int, size: int, dense: bool
+def _per_level(layout: GridLayout) -> tuple[np.ndarray, ...]:
+  """The layout's per-level resolutions, sizes, offsets and dense flags."""
+  return (
+    np.asarray(layout.resolutions, np.int32),
+    np.asarray(layout.sizes, np.int64),
+    np.asarray(layout.offsets, np.int32),
+    np.asarray(layout.dense),
+  )
+
+
+def level_corners(
+  x: jax.Array, res, size, offset, dense
 ) -> tuple[jax.Array, jax.Array]:
-  """A level's rows (from its own first entry) and trilinear weights.
+  """Table rows and trilinear weights of the 8 cell corners on one level.
+
+  The level's description may be traced scalars (a scan over levels).
+
+  Args:
+    x: [..., 3] points in the box's unit coordinates, in [0, 1].
+    res: the level's resolution n.
+    size: the level's number of entries (a power of two if hashed).
+    offset: the level's first row in the concatenated table.
+    dense: whether the level is indexed densely.
 
   Returns:
-    indices [..., 8] int32 in [0, size) and weights [..., 8].
+    indices [..., 8] int32 rows of the concatenated table, and weights
+    [..., 8] (summing to 1 over the corners).
   """
-  pos = x * res
+  pos = x * jnp.asarray(res, x.dtype)
   # Clip the cell so x = 1 interpolates inside the last cell.
   base = jnp.clip(jnp.floor(pos), 0, res - 1)
   frac = pos - base
   corners = base.astype(jnp.int32)[..., None, :] + _CORNERS  # [..., 8, 3]
-  w = jnp.where(_CORNERS, frac[..., None, :], 1 - frac[..., None, :])
-  if dense:
-    idx = dense_indices(corners, res)
-  else:
-    idx = hash_indices(corners, size)
-  return idx, jnp.prod(w, axis=-1)
-
-
-def _levels(layout: GridLayout):
-  return zip(
-    layout.resolutions, layout.sizes, layout.offsets, layout.dense, strict=True
+  w = jnp.prod(
+    jnp.where(_CORNERS, frac[..., None, :], 1 - frac[..., None, :]), axis=-1
   )
+  idx = jnp.where(
+    dense, dense_indices(corners, res), hash_indices(corners, size)
+  )
+  return idx + offset, w
 
 
 def corner_indices_and_weights(
@@ -210,24 +227,56 @@ def corner_indices_and_weights(
     indices [..., L, 8] int32 rows of the concatenated table, and weights
     [..., L, 8] (summing to 1 over the corners).
   """
-  indices, weights = [], []
-  for res, size, offset, dense in _levels(layout):
-    idx, w = _level_corners(x, res, size, dense)
-    indices.append(idx + offset)
-    weights.append(w)
+  levels = [
+    level_corners(x, *args) for args in zip(*_per_level(layout), strict=True)
+  ]
+  indices, weights = zip(*levels, strict=True)
   return jnp.stack(indices, axis=-2), jnp.stack(weights, axis=-2)
+
+
+def _weighted_read(
+  table: jax.Array, x: jax.Array, scale: jax.Array, layout: GridLayout
+) -> jax.Array:
+  """Sum over points and corners of weighted table rows, per level.
+
+  The levels are a scan, each level's corners one gather and one
+  contraction (a dot) with the weights. On XLA's CPU backend this measured
+  about 25x faster (train step, 6 multisamples) than all levels in one
+  program: there XLA fused the points' computation into every corner
+  index and level and recomputed it, and copied each level's block into
+  place; an optimization barrier does not stop it (the CPU pipeline
+  removes barriers before fusion). The scan body is rematerialised in the
+  backward pass rather than stacking its residuals (no slower, far less
+  memory). benchmarks/grid_speed.py measures it.
+
+  Args:
+    table: [E, F] the concatenated table.
+    x: [..., K, 3] points in unit box coordinates, in [0, 1].
+    scale: [..., K, L] a factor per point and level.
+    layout: the GridLayout.
+
+  Returns:
+    [..., L, F]: sum_k scale[k, l] * (level l's trilinear read at x[k]).
+  """
+
+  @jax.checkpoint
+  def level(carry, args):
+    *description, level_scale = args
+    idx, w = level_corners(x, *description)  # [..., K, 8]
+    # Indices are in range by construction: skip the bounds handling.
+    values = table.at[idx].get(mode='promise_in_bounds')  # [..., K, 8, F]
+    w = w * level_scale[..., None]
+    return carry, jnp.einsum('...kc,...kcf->...f', w, values)
+
+  args = _per_level(layout) + (jnp.moveaxis(scale, -1, 0),)
+  _, feats = jax.lax.scan(level, None, args)  # [L, ..., F]
+  return jnp.moveaxis(feats, 0, -2)
 
 
 def interpolate(
   table: jax.Array, x: jax.Array, layout: GridLayout
 ) -> jax.Array:
   """Trilinear interpolation of every level at points.
-
-  One gather per level from that level's slice of the table: on the CPU
-  this measured about 10% faster, forward and backward, than one gather of
-  all levels' rows from the whole table, and 7% faster than jnp.take with
-  clipping (benchmarks/grid_speed.py notes; a bfloat16 table was 11%
-  slower).
 
   Args:
     table: [E, F] the concatenated table (E = layout.num_entries).
@@ -237,16 +286,9 @@ def interpolate(
   Returns:
     [..., L, F] features.
   """
-  x = jnp.clip(x, 0.0, 1.0)
-  feats = []
-  for res, size, offset, dense in _levels(layout):
-    idx, w = _level_corners(x, res, size, dense)
-    # Indices are in range by construction: skip the bounds handling.
-    values = (
-      table[offset : offset + size].at[idx].get(mode='promise_in_bounds')
-    )  # [..., 8, F]
-    feats.append(jnp.sum(w[..., None] * values, axis=-2))
-  return jnp.stack(feats, axis=-2)
+  x = jnp.clip(x, 0.0, 1.0)[..., None, :]
+  ones = jnp.ones(x.shape[:-1] + (len(layout.resolutions),), table.dtype)
+  return _weighted_read(table, x, ones, layout)
 
 
 def downweights(scale: jax.Array, resolutions: tuple[int, ...]) -> jax.Array:
@@ -464,9 +506,9 @@ def encode(
   side = 2 * box_half_size
   x = (points - (jnp.asarray(box_center) - box_half_size)) / side
   inside = jnp.all((x >= 0) & (x <= 1), axis=-1)
-  feats = interpolate(table, x, layout)  # [..., K, L, F]
-  w = downweights(scales / side, layout.resolutions)  # [..., K, L]
-  feats = jnp.mean(feats * w[..., None], axis=-3)  # [..., L, F]
+  # The mean over the K points folds into the weights of one contraction.
+  w = downweights(scales / side, layout.resolutions) / points.shape[-2]
+  feats = _weighted_read(table, jnp.clip(x, 0.0, 1.0), w, layout)
   features = feats.reshape(feats.shape[:-2] + (-1,))
   return features, jnp.mean(inside.astype(features.dtype), axis=-1)
 
