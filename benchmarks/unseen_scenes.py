@@ -358,6 +358,32 @@ def plot(report, path):
   plt.close(fig)
 
 
+def keep_earlier(report: dict, path: str) -> None:
+  """Carries over an earlier report's configs that this run does not redo.
+
+  Only at the same budget and on the same scenes, so the report compares
+  like with like; their commands are kept under 'earlier_commands'.
+  """
+  if not os.path.isfile(path):
+    return
+  earlier = utils.load_json(path)
+  if earlier.get('budget_s') != report['budget_s'] or (
+    earlier.get('scenes') != report['scenes']
+  ):
+    return
+  commands = earlier.get('earlier_commands', []) + [earlier['command']]
+  kept = False
+  for name, runs in earlier.get('runs', {}).items():
+    if name in report['configs'] or not runs:
+      continue
+    report['runs'][name] = runs
+    report['summary'][name] = earlier['summary'][name]
+    report['configs'][name] = earlier['configs'][name]
+    kept = True
+  if kept:
+    report['earlier_commands'] = commands
+
+
 def main():
   parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
   parser.add_argument('--configs', default='default,mipnerf')
@@ -395,6 +421,8 @@ def main():
     'runs': {},
     'summary': {},
   }
+  out_path = os.path.join(common.RESULTS, f'{args.name}.json')
+  keep_earlier(report, out_path)
   for name, overlays in config_files.items():
     runs = []
     for scene in scenes:
@@ -410,7 +438,7 @@ def main():
     report['runs'][name] = runs
     report['summary'][name] = summarise(runs)
   os.makedirs(common.RESULTS, exist_ok=True)
-  utils.save_json(os.path.join(common.RESULTS, f'{args.name}.json'), report)
+  utils.save_json(out_path, report)
   plot(report, os.path.join(common.RESULTS, f'{args.name}.png'))
   print(f'wrote benchmarks/results/{args.name}.json and .png')
 
