@@ -1,5 +1,7 @@
 """Tests for grid.py: hashing, interpolation, downweighting, multisampling."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -321,6 +323,79 @@ def _encode_grads(table, tdist, o, d, p0, p1, slope, t_focus):
     return jnp.sum(f**2) + jnp.sum(inside)
 
   return jax.grad(loss, argnums=(0, 1, 2))(table, p1, slope)
+
+
+def _encode_reference(table, points, scales, layout, half):
+  """float64 numpy encode: rows, weights and features, levels in a loop.
+
+  Returns the [P, L * F] features and, per level, the rows [P, K, 8] and
+  their weights (trilinear x downweight / K) for the gradient reference.
+  """
+  x = np.clip((points + half) / (2 * half), 0, 1)  # [P, K, 3]
+  s = scales / (2 * half)
+  feats, rows = [], []
+  for n, size, offset, dense in zip(
+    layout.resolutions, layout.sizes, layout.offsets, layout.dense, strict=True
+  ):
+    pos = x * n
+    base = np.clip(np.floor(pos), 0, n - 1).astype(np.int64)
+    frac = pos - base
+    idx, wts = [], []
+    for dz in (0, 1):
+      for dy in (0, 1):
+        for dx in (0, 1):
+          c = base + np.array([dx, dy, dz])
+          if dense:
+            i = c[..., 0] + (n + 1) * (c[..., 1] + (n + 1) * c[..., 2])
+          else:
+            i = c[..., 0] ^ (c[..., 1] * 2654435761) ^ (c[..., 2] * 805459861)
+            i = i % size
+          w = np.prod(np.where([dx, dy, dz], frac, 1 - frac), axis=-1)
+          idx.append(offset + i)
+          wts.append(w)
+    idx, wts = np.stack(idx, -1), np.stack(wts, -1)  # [P, K, 8]
+    down = _erf(1 / (np.sqrt(8) * np.maximum(s * n, 0.01)))
+    wts = wts * down[..., None] / points.shape[1]
+    feats.append(np.einsum('pkc,pkcf->pf', wts, table[idx]))
+    rows.append((idx, wts))
+  return np.concatenate(feats, -1), rows
+
+
+def _erf(x):
+  """Elementwise float64 erf (math.erf)."""
+  return np.vectorize(math.erf)(x)
+
+
+def test_encode_and_its_gradient_match_a_numpy_reference():
+  """Mixed dense and hashed levels, several multisamples, downweighted.
+
+  The features equal a float64 loop over levels and corners, and the
+  table's gradient of sum(features * c) equals the scatter-add of c times
+  each row's weight.
+  """
+  layout = grid.make_layout(6, 10, 2, 4, 64)
+  assert any(layout.dense) and not all(layout.dense)
+  rng = np.random.default_rng(7)
+  table = rng.normal(size=(layout.num_entries, 2))
+  half = 1.5
+  points = rng.uniform(-1.7, 1.7, (300, 6, 3))
+  scales = rng.uniform(0, 0.1, (300, 6)) ** 2
+  ref, rows = _encode_reference(table, points, scales, layout, half)
+  encode = jax.jit(
+    lambda t, p, s: grid.encode(t, p, s, layout, jnp.zeros(3), half)[0]
+  )
+  args = [jnp.asarray(a, jnp.float32) for a in (table, points, scales)]
+  np.testing.assert_allclose(np.asarray(encode(*args)), ref, atol=2e-5)
+
+  c = rng.normal(size=ref.shape)
+  grad = jax.grad(lambda t: jnp.sum(encode(t, *args[1:]) * c))(args[0])
+  ref_grad = np.zeros_like(table)
+  num_f = layout.num_features
+  for level, (idx, wts) in enumerate(rows):
+    cl = c[:, level * num_f : (level + 1) * num_f]  # [P, F]
+    contrib = wts[..., None] * cl[:, None, None, :]  # [P, K, 8, F]
+    np.add.at(ref_grad, idx.reshape(-1), contrib.reshape(-1, num_f))
+  np.testing.assert_allclose(np.asarray(grad), ref_grad, atol=2e-4)
 
 
 @pytest.mark.parametrize(
