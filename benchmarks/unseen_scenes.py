@@ -362,7 +362,7 @@ def keep_earlier(report: dict, path: str) -> None:
   """Carries over an earlier report's configs that this run does not redo.
 
   Only at the same budget and on the same scenes, so the report compares
-  like with like; their commands are kept under 'earlier_commands'.
+  like with like; report['commands'] then lists every command, in order.
   """
   if not os.path.isfile(path):
     return
@@ -371,7 +371,7 @@ def keep_earlier(report: dict, path: str) -> None:
     earlier.get('scenes') != report['scenes']
   ):
     return
-  commands = earlier.get('earlier_commands', []) + [earlier['command']]
+  commands = earlier.get('commands') or [earlier['command']]
   kept = False
   for name, runs in earlier.get('runs', {}).items():
     if name in report['configs'] or not runs:
@@ -381,7 +381,7 @@ def keep_earlier(report: dict, path: str) -> None:
     report['configs'][name] = earlier['configs'][name]
     kept = True
   if kept:
-    report['earlier_commands'] = commands
+    report['commands'] = commands + [report['command']]
 
 
 def main():
