@@ -1,7 +1,7 @@
 """Defocus accuracy against path-traced thin-lens ground truth.
 
   python benchmarks/defocus_accuracy.py --runs=gaussian=DIR[,disk=DIR2] \
-    [--gin_configs=gin_configs/demo.gin] [--data_dir=data/demo_blender]
+    [--gin_configs=gin_configs/demo_ipe.gin] [--data_dir=data/demo_blender]
 
 On every frame of the scene's defocus ground truth, scores (PSNR, SSIM) and
 times per image:
@@ -260,7 +260,7 @@ def plot(summary, figures, out_dir, ks):
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument('--runs', required=True, help='name=train_dir,...')
-  parser.add_argument('--gin_configs', default='gin_configs/demo.gin')
+  parser.add_argument('--gin_configs', default='gin_configs/demo_ipe.gin')
   parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
   parser.add_argument('--ks', default='1,4,16,64')
   parser.add_argument('--figure_frames', default='0,1,2')

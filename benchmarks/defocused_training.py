@@ -2,7 +2,7 @@
 
   python benchmarks/defocused_training.py [--steps=16000]
 
-Three runs of the same config (default: gin_configs/demo.gin) and seed:
+Three runs of the same config (default: gin_configs/demo_ipe.gin) and seed:
 
 * ``lens_aware``: the defocused training photos (every view through its own
   recorded thin lens, data/demo_blender_defocused), each ray cast as the
@@ -117,7 +117,7 @@ def main():
   parser.add_argument('--steps', type=int, default=16000)
   parser.add_argument('--seed', type=int, default=0)
   parser.add_argument('--runs', default=','.join(RUNS))
-  parser.add_argument('--base_gin', default='gin_configs/demo.gin')
+  parser.add_argument('--base_gin', default='gin_configs/demo_ipe.gin')
   parser.add_argument('--work_dir', default='/tmp/nerfocus_defocused')
   parser.add_argument(
     '--data_dir', default=DEFOCUSED_DIR, help='The defocused photos.'

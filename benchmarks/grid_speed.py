@@ -52,7 +52,7 @@ from nerfocus_jax import grid  # noqa: E402
 from nerfocus_jax import models  # noqa: E402
 from nerfocus_jax import train_utils  # noqa: E402
 
-DEMO = 'gin_configs/demo.gin'
+DEMO = 'gin_configs/demo_ipe.gin'
 GRID = 'gin_configs/fields/grid.gin'
 CONFIGS = {
   'ipe': ([DEMO], []),

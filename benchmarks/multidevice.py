@@ -65,7 +65,7 @@ SCRIPT = textwrap.dedent(
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument('--devices', default='1,2,4')
-  parser.add_argument('--gin', default='gin_configs/demo.gin')
+  parser.add_argument('--gin', default='gin_configs/demo_ipe.gin')
   parser.add_argument('--batch_size', type=int, default=1024)
   parser.add_argument('--out', default=common.RESULTS)
   args = parser.parse_args()

@@ -74,7 +74,7 @@ def main():
     'mipnerf over --seeds).',
   )
   parser.add_argument('--stages', default='2000,4000,8000')
-  parser.add_argument('--base_gin', default='gin_configs/demo.gin')
+  parser.add_argument('--base_gin', default='gin_configs/demo_ipe.gin')
   parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
   parser.add_argument('--work_dir', default='/tmp/nerfocus_bench')
   parser.add_argument('--out', default=common.RESULTS)

@@ -147,7 +147,7 @@ def main():
   parser.add_argument('--sizes', default='small,demo')
   parser.add_argument('--seeds', default='0')
   parser.add_argument('--stages', default='500,1500,3000,6000')
-  parser.add_argument('--base_gin', default='gin_configs/demo.gin')
+  parser.add_argument('--base_gin', default='gin_configs/demo_ipe.gin')
   parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
   parser.add_argument('--work_dir', default='/tmp/nerfocus_bench')
   parser.add_argument('--out', default=common.RESULTS)

@@ -241,7 +241,7 @@ def plot(report, out_dir):
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--gin_configs', default='gin_configs/demo.gin')
+  parser.add_argument('--gin_configs', default='gin_configs/demo_ipe.gin')
   parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
   parser.add_argument('--train_dir', default=None)
   parser.add_argument('--pe_dir', default=None)

@@ -27,7 +27,7 @@ from nerfocus_jax import train_utils  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
 CONFIGS = {
-  'demo': ['gin_configs/demo.gin'],
+  'demo': ['gin_configs/demo_ipe.gin'],
   'paper': ['gin_configs/blender.gin'],
 }
 
