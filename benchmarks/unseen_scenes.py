@@ -417,7 +417,8 @@ def main():
     'budget_s': args.budget_s,
     'scenes': scenes,
     'missing_scenes': missing,
-    'configs': config_files,
+    # A copy: keep_earlier adds carried-over configs here, not to the runs.
+    'configs': dict(config_files),
     'runs': {},
     'summary': {},
   }
