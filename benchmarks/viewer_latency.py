@@ -1,0 +1,201 @@
+"""Viewer latency per field: preview after a change, and the full image.
+
+  python benchmarks/viewer_latency.py [--configs=ipe,grid_means,grid]
+    [--data_dir=data/validation/object_1] [--changes=8]
+    [--work_dir=/tmp/nerfocus_viewer_latency]
+
+For each config: a short training run (--steps; render time does not depend
+on the weights, only on the field and its sample counts) on the scene, then,
+in a fresh process per config, the viewer's own ProgressiveRenderer
+(nerfocus_jax/viewer.py) as view.py builds it, with every level compiled
+first as the viewer does at start-up. Each change is a new focus distance
+requested while the renderer is idle ('after a change') or half way
+through the full-resolution render ('during the full render'); measured
+are the seconds from the request to its preview frame and to its final
+frame, medians over --changes, with the preview level chosen, the peak
+resident memory of the process and the field's parameter count. The goal
+(issue 16) is a preview within 0.3 s. Writes
+benchmarks/results/viewer_latency.json.
+"""
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import common  # noqa: E402
+
+CONFIGS = {
+  'ipe': ['gin_configs/demo_ipe.gin'],
+  'grid_means': [
+    'gin_configs/demo_ipe.gin',
+    'gin_configs/fields/grid_means.gin',
+  ],
+  'grid': ['gin_configs/demo_ipe.gin', 'gin_configs/fields/grid.gin'],
+}
+
+
+def measure(gin_files, data_dir, train_dir, changes) -> dict:
+  """In this process: the viewer's renderer on a trained run."""
+  from nerfocus_jax import cli  # noqa: PLC0415
+  from nerfocus_jax import configs  # noqa: PLC0415
+  from nerfocus_jax import datasets  # noqa: PLC0415
+  from nerfocus_jax import models  # noqa: PLC0415
+  from nerfocus_jax import parallel  # noqa: PLC0415
+  from nerfocus_jax import train_utils  # noqa: PLC0415
+  from nerfocus_jax import viewer  # noqa: PLC0415
+
+  configs.parse_gin(gin_files, [], data_dir=data_dir, train_dir=train_dir)
+  config = configs.load_config()
+  test = datasets.load_dataset('test', config)
+  mesh = parallel.make_mesh()
+  model, params, _ = cli.load_trained_model(config, test, mesh)
+  aspect = test.width / test.height
+  levels = viewer.resolution_levels(test.height)
+  chunks = [
+    viewer.level_chunk_size(
+      h, aspect, config.render_chunk_size, len(mesh.devices.flat)
+    )
+    for h in levels
+  ]
+  frames = []
+  arrived = threading.Condition()
+
+  def on_frame(frame):
+    with arrived:
+      frames.append((time.perf_counter(), frame))
+      arrived.notify_all()
+
+  renderer = viewer.ProgressiveRenderer(
+    train_utils.create_render_fn(model, config),
+    params,
+    test,
+    on_frame,
+    levels,
+    chunks,
+    mesh=mesh,
+  )
+  c2w = test.camtoworlds[0][:3, :4].astype(np.float64)
+  fov = viewer.focal_to_fov(test.focal, test.height)
+  start = viewer.View(c2w, fov, aspect, 0.0, 1.0)
+  for i in range(len(levels)):  # compiles every level, as view.py does
+    frame = renderer.render_level(start, i, 0)
+  aperture, focus = viewer.default_lens(frame.depth, frame.focal)
+
+  def wait_for(view, final):
+    with arrived:
+      while True:
+        for t, f in frames:
+          if f.view is view and (f.final or not final):
+            return t, f
+        arrived.wait(60)
+
+  idle, busy = [], []
+  for k in range(changes):
+    view = viewer.View(c2w, fov, aspect, aperture, focus * (1 + 0.02 * k))
+    t0 = time.perf_counter()
+    renderer.request(view)
+    t_prev, f_prev = wait_for(view, final=False)
+    t_full, _ = wait_for(view, final=True)
+    renderer.wait_idle(60)
+    idle.append((t_prev - t0, t_full - t0, f_prev.level))
+    # A change half way through the full-resolution render.
+    view = viewer.View(c2w, fov, aspect, aperture, focus * (1.5 + 0.02 * k))
+    renderer.request(view)
+    time.sleep(0.5 * (t_full - t_prev))
+    view2 = viewer.View(c2w, fov, aspect, aperture, focus * (0.8 + 0.01 * k))
+    t0 = time.perf_counter()
+    renderer.request(view2)
+    t_prev, f_prev = wait_for(view2, final=False)
+    renderer.wait_idle(60)
+    busy.append((t_prev - t0, f_prev.level))
+  renderer.stop()
+  heights = [levels[i] for _, _, i in idle]
+  return {
+    'gin_files': gin_files,
+    'num_params': models.num_params(params),
+    'levels': levels,
+    'chunk_sizes': chunks,
+    'preview_after_change_s': float(np.median([p for p, _, _ in idle])),
+    'preview_after_change_max_s': float(np.max([p for p, _, _ in idle])),
+    'preview_height_px': int(np.median(heights)),
+    'full_image_s': float(np.median([f for _, f, _ in idle])),
+    'full_image_height_px': int(levels[-1]),
+    'preview_during_full_render_s': float(np.median([p for p, _ in busy])),
+    'peak_rss_mib': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+  }
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument('--configs', default='ipe,grid_means,grid')
+  parser.add_argument(
+    '--data_dir', default=os.path.join(common.REPO, 'data/validation/object_1')
+  )
+  parser.add_argument('--steps', type=int, default=100)
+  parser.add_argument('--changes', type=int, default=8)
+  parser.add_argument('--work_dir', default='/tmp/nerfocus_viewer_latency')
+  parser.add_argument('--measure', help=argparse.SUPPRESS)
+  args = parser.parse_args()
+  os.chdir(common.REPO)  # gin includes are relative to the repository.
+  if args.measure:  # the child process: one config
+    gin_files = CONFIGS[args.measure]
+    train_dir = os.path.join(args.work_dir, args.measure)
+    result = measure(gin_files, args.data_dir, train_dir, args.changes)
+    print('RESULT ' + json.dumps(result), flush=True)
+    return
+  os.makedirs(args.work_dir, exist_ok=True)
+  results = {}
+  for name in args.configs.split(','):
+    if name not in CONFIGS:
+      raise SystemExit(f'unknown config {name!r}; known: {list(CONFIGS)}')
+    train_dir = os.path.join(args.work_dir, name)
+    common.train(
+      CONFIGS[name],
+      [f'Config.max_steps = {args.steps}', 'Config.eval_every = 0'],
+      args.data_dir,
+      train_dir,
+      log=train_dir + '.log',
+    )
+    out = subprocess.run(
+      [sys.executable, __file__, f'--measure={name}']
+      + [f'--data_dir={args.data_dir}', f'--changes={args.changes}']
+      + [f'--work_dir={args.work_dir}'],
+      check=True,
+      capture_output=True,
+      text=True,
+    ).stdout
+    line = [x for x in out.splitlines() if x.startswith('RESULT ')][-1]
+    results[name] = json.loads(line[len('RESULT ') :])
+    r = results[name]
+    print(
+      f'{name}: preview {r["preview_after_change_s"]:.3f} s '
+      f'({r["preview_height_px"]} px high), during the full render '
+      f'{r["preview_during_full_render_s"]:.3f} s, full image '
+      f'{r["full_image_s"]:.2f} s, {r["peak_rss_mib"]:.0f} MiB',
+      flush=True,
+    )
+  load = os.getloadavg()
+  report = {
+    'command': 'python benchmarks/viewer_latency.py ' + ' '.join(sys.argv[1:]),
+    'machine': common.machine(),
+    'load_average_at_end': [round(x, 2) for x in load],
+    'data_dir': os.path.relpath(args.data_dir, common.REPO),
+    'results': results,
+  }
+  os.makedirs(common.RESULTS, exist_ok=True)
+  with open(os.path.join(common.RESULTS, 'viewer_latency.json'), 'w') as f:
+    json.dump(report, f, indent=2)
+  print('wrote benchmarks/results/viewer_latency.json')
+
+
+if __name__ == '__main__':
+  main()
