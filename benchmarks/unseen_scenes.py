@@ -33,8 +33,8 @@ Reported per scene and as mean +/- std over scenes:
 
 Finished runs (and calibrations) in --work_dir are reused; a missing scene
 is named and skipped. Configs are names from CONFIGS or NAME=a.gin+b.gin
-(overlays on demo.gin / llff_demo.gin). Writes benchmarks/results/NAME.json
-and NAME.png.
+(overlays on demo_ipe.gin / llff_demo_ipe.gin; 'default' is today's
+demo.gin / llff_demo.gin). Writes benchmarks/results/NAME.json and NAME.png.
 """
 
 import argparse
@@ -58,12 +58,19 @@ from nerfocus_jax import models  # noqa: E402, F401 (gin configurables)
 from nerfocus_jax import train_utils  # noqa: E402, F401 (gin configurables)
 from nerfocus_jax import utils  # noqa: E402
 
+# Configs are overlays on the IPE MLP's CPU configs, the defaults until the
+# grid field won here (demo.gin / llff_demo.gin are now these plus
+# fields/grid_means.gin).
 BASE_GIN = {
-  'blender': 'gin_configs/demo.gin',
-  'llff': 'gin_configs/llff_demo.gin',
+  'blender': 'gin_configs/demo_ipe.gin',
+  'llff': 'gin_configs/llff_demo_ipe.gin',
 }
 CONFIGS = {
-  'default': [],
+  # The IPE MLP, the default until 2026-12-16 (reports before then call it
+  # 'default').
+  'ipe': [],
+  # Today's default: demo.gin / llff_demo.gin are the bases plus this.
+  'default': ['gin_configs/fields/grid_means.gin'],
   'mipnerf': ['gin_configs/baselines/mipnerf.gin'],
   'grid': ['gin_configs/fields/grid.gin'],
   'grid_means': ['gin_configs/fields/grid_means.gin'],
@@ -386,7 +393,7 @@ def keep_earlier(report: dict, path: str) -> None:
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-  parser.add_argument('--configs', default='default,mipnerf')
+  parser.add_argument('--configs', default='default,ipe')
   parser.add_argument('--scenes', default=','.join(SCENES))
   parser.add_argument(
     '--data_root', default=os.path.join(common.REPO, 'data', 'validation')
