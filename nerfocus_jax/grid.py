@@ -513,9 +513,20 @@ def encode(
   return features, jnp.mean(inside.astype(features.dtype), axis=-1)
 
 
-def table_entries_for(max_resolution: int) -> int:
-  """The table-size rule: T = the power of two >= n_max^2 / 4 (see below)."""
-  return 2 ** max(4, pymath.ceil(pymath.log2(max(max_resolution**2 / 4, 1))))
+def table_entries_for(max_resolution: int, table_factor: float = 0.25) -> int:
+  """The table-size rule: T = the power of two >= c n_max^2 (see below).
+
+  Args:
+    max_resolution: n_max, the finest level's cells per box side.
+    table_factor: c, table entries per finest-level vertex of a box face.
+
+  Returns:
+    T, at least 16.
+  """
+  if not table_factor > 0:
+    raise ValueError(f'grid table_factor must be > 0, got {table_factor}')
+  wanted = max(table_factor * max_resolution**2, 1)
+  return 2 ** max(4, pymath.ceil(pymath.log2(wanted)))
 
 
 def sizing_from_scene(
@@ -528,6 +539,7 @@ def sizing_from_scene(
   use_ndc: bool,
   min_resolution: int,
   max_log2_table_size: int,
+  table_factor: float = 0.25,
 ) -> dict[str, float]:
   """Sizes a grid by the scene: its box, finest resolution and table.
 
@@ -545,12 +557,13 @@ def sizing_from_scene(
     in NDC, sqrt(3) r0). So n_max = ceil(2 h / spacing), at least
     min_resolution: finer cells are never seen by a training pixel (and
     the downweighting would switch them off at every sample).
-  * table: T = 2^ceil(log2(n_max^2 / 4)), at most 2^max_log2_table_size. A
+  * table: T = 2^ceil(log2(c n_max^2)), at most 2^max_log2_table_size. A
     surface crossing the box touches about n_max^2 vertices of the finest
-    level per box-face area; the table holds one entry per 2 x 2 of them
-    (Instant-NGP resolves the remaining collisions through the coarser,
-    dense levels), and the cap bounds memory and the CPU's per-step Adam
-    update (12 bytes per parameter with Adam's two moments).
+    level per box-face area; the table holds c entries per such vertex
+    (c = table_factor; 1/4 is one entry per 2 x 2 of them, and Instant-NGP
+    resolves the remaining collisions through the coarser, dense levels),
+    and the cap bounds memory and the CPU's per-step Adam update (12 bytes
+    per parameter with Adam's two moments).
 
   Args:
     camera_centers: [N, 3] camera positions (metric scenes).
@@ -562,11 +575,12 @@ def sizing_from_scene(
     use_ndc: the rays are in NDC.
     min_resolution: the coarsest level's resolution.
     max_log2_table_size: the cap on log2 T.
+    table_factor: c, table entries per finest-level vertex of a box face.
 
   Returns:
     A dict with box_center (a tuple), box_half_size, max_resolution,
-    log2_table_size and the intermediate t_min and cell (the finest cell's
-    side), for the log.
+    log2_table_size, and for the log the table_factor and the intermediate
+    t_min and cell (the finest cell's side).
   """
   if ray_shape not in render.RAY_SHAPES:
     raise ValueError(
@@ -600,12 +614,13 @@ def sizing_from_scene(
   cell = np.sqrt(3) * min_radius * t_min
   # (The relative 1e-9 keeps float noise from adding a level's cell.)
   max_res = max(min_resolution, int(np.ceil(2 * half / cell * (1 - 1e-9))))
-  log2_t = int(np.log2(table_entries_for(max_res)))
+  log2_t = int(np.log2(table_entries_for(max_res, table_factor)))
   return {
     'box_center': tuple(float(c) for c in center),
     'box_half_size': float(half),
     'max_resolution': int(max_res),
     'log2_table_size': int(min(log2_t, max_log2_table_size)),
+    'table_factor': float(table_factor),
     't_min': float(t_min),
     'cell': float(cell),
   }

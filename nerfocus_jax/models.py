@@ -98,6 +98,8 @@ class Grid(nn.Module):
     num_levels: L, the number of resolutions.
     log2_table_size: log2 of T, the most entries of one level.
     max_log2_table_size: the cap on log2_table_size when scene sized.
+    table_factor: the sizing rule's table entries per finest-level vertex
+      of a box face (grid.sizing_from_scene), when scene sized.
     num_features: F, features per entry.
     min_resolution: the coarsest level's cells per box side.
     max_resolution: the finest level's cells per box side.
@@ -118,6 +120,7 @@ class Grid(nn.Module):
   num_levels: int = 12
   log2_table_size: int = 14
   max_log2_table_size: int = 17
+  table_factor: float = 0.25
   num_features: int = 2
   min_resolution: int = 16
   max_resolution: int = 256

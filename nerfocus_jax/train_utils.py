@@ -445,6 +445,7 @@ def configure_grid(
       use_ndc=config.use_ndc,
       min_resolution=_gin_value('Grid.min_resolution', 16),
       max_log2_table_size=_gin_value('Grid.max_log2_table_size', 17),
+      table_factor=_gin_value('Grid.table_factor', 0.25),
     )
     if jax.process_count() > 1:
       # Sharded loads see only this process's cameras: use process 0's.

@@ -450,3 +450,28 @@ def test_sizing_object_scene_and_ndc():
   assert ndc['box_half_size'] == 1.0 and ndc['box_center'] == (0.0, 0.0, 0.0)
   assert ndc['max_resolution'] == int(np.ceil(2 / (np.sqrt(3) * r0)))
   assert ndc['log2_table_size'] == 14  # capped
+
+
+@pytest.mark.parametrize(
+  'factor, log2_entries', [(0.25, 12), (1.0, 14), (4.0, 16), (1e-6, 4)]
+)
+def test_table_rule_factor(factor, log2_entries):
+  # 116^2 = 13,456 finest-level face vertices; T is the next power of two
+  # above c times that (at least 16).
+  assert grid.table_entries_for(116, factor) == 2**log2_entries
+  assert grid.table_entries_for(116, factor) >= factor * 116**2
+
+
+def test_sizing_table_factor_and_cap():
+  centers = np.array([[0.0, 0.0, 4.0], [4.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
+  r0 = 2 / np.sqrt(12) / 100
+  args = (centers, -centers, 2.0, 6.0, r0, 'cone', False, 16)
+  small = grid.sizing_from_scene(*args, 30, table_factor=0.25)
+  big = grid.sizing_from_scene(*args, 30, table_factor=4.0)
+  assert small['max_resolution'] == big['max_resolution'] == 200
+  assert small['log2_table_size'] == 14  # 200^2 / 4 = 10,000 -> 2^14
+  assert big['log2_table_size'] == 18  # 4 * 200^2 = 160,000 -> 2^18
+  capped = grid.sizing_from_scene(*args, 17, table_factor=4.0)
+  assert capped['log2_table_size'] == 17
+  with pytest.raises(ValueError, match='table_factor'):
+    grid.sizing_from_scene(*args, 17, table_factor=0.0)

@@ -190,6 +190,25 @@ def test_grid_sizing_recorded_and_reused(debug_config):
   assert a['Grid.num_levels'] == '3' and b['Grid.num_levels'] == 'default'
 
 
+def test_grid_table_factor_binding_sizes_the_table(debug_config):
+  bindings = (*_GRID_BINDINGS, 'Grid.max_log2_table_size = 30')
+  sizes = []
+  for factor in (0.25, 4.0):
+    config = debug_config(*bindings, f'Grid.table_factor = {factor}')
+    os.makedirs(config.train_dir, exist_ok=True)
+    path = os.path.join(config.train_dir, train_utils.GRID_SIZING_FILE)
+    if os.path.isfile(path):
+      os.remove(path)
+    train = datasets.load_dataset('train', config)
+    sizes.append(train_utils.configure_grid(config, train, write=True))
+  assert sizes[0]['max_resolution'] == sizes[1]['max_resolution']
+  # 16 times the entries per face vertex: four more bits of table.
+  assert sizes[1]['log2_table_size'] == sizes[0]['log2_table_size'] + 4
+  assert (
+    gin.query_parameter('Grid.log2_table_size') == sizes[1]['log2_table_size']
+  )
+
+
 def _ndc_rays(n):
   """Forward-facing NDC rays: origins on the z = -1 plane, s in [0, 1]."""
   rng = np.random.default_rng(0)
