@@ -200,48 +200,76 @@ def _read(path):
   return iio.imread(path)[..., :3].astype(np.float32) / 255.0
 
 
+def coc_maps(test, defocus, data_dir) -> np.ndarray:
+  """[M, H, W] true circle of confusion (px) of each defocus frame's pixels.
+
+  NaN where no surface was hit (those pixels fall in no band).
+  """
+  depths = true_depths(test, defocus, data_dir)
+  return np.stack(
+    [
+      np.asarray(
+        lens.coc_diameter_pixels(
+          depths[m],
+          defocus.apertures_file[m],
+          defocus.focus_dists_file[m],
+          defocus.focal,
+        )
+      )
+      for m in range(len(defocus.names))
+    ]
+  )
+
+
+def coc_band_scores(rendered, truth, coc) -> dict:
+  """PSNR over all frames' pixels within each COC_BANDS band.
+
+  Args:
+    rendered: [M, H, W, 3] renders.
+    truth: [M, H, W, 3] thin-lens frames.
+    coc: [M, H, W] circle of confusion in pixels (coc_maps).
+
+  Returns:
+    {'coc_0_2_psnr': dB, 'coc_0_2_pixels': count, ...} (NaN for an empty
+    band).
+  """
+  out = {}
+  err = (np.asarray(rendered, np.float64) - truth) ** 2
+  for lo, hi in COC_BANDS:
+    mask = (coc >= lo) & (coc < hi)
+    key = f'coc_{int(lo)}_{12 if hi == np.inf else int(hi)}_psnr'
+    band = err[mask]
+    out[key] = float(-10 * np.log10(band.mean())) if band.size else float('nan')
+    out[key.replace('_psnr', '_pixels')] = int(mask.sum())
+  return out
+
+
 def score_run(train_dir, step, test, defocus, data_dir) -> dict:
   """The floor, own-A = 0 and CoC-band scores of one evaluated run."""
   eval_dir = os.path.join(train_dir, 'eval')
   stem = lambda n: os.path.splitext(n)[0]  # noqa: E731
   idx = test_index_of(test, defocus)
-  depths = true_depths(test, defocus, data_dir)
-  floor, own, bands = [], [], {b: ([], []) for b in COC_BANDS}
+  floor, own, rendered = [], [], []
   for m, name in enumerate(defocus.names):
     truth = defocus.images[m]
     sharp = test.images[idx[m]]
     a0 = _read(
       os.path.join(eval_dir, f'step_{step}', stem(test.names[idx[m]]) + '.png')
     )
-    rendered = _read(
-      os.path.join(eval_dir, f'step_{step}_defocus', stem(name) + '.png')
+    rendered.append(
+      _read(os.path.join(eval_dir, f'step_{step}_defocus', stem(name) + '.png'))
     )
     floor.append(_psnr(sharp, truth))
     own.append(_psnr(a0, truth))
-    coc = np.asarray(
-      lens.coc_diameter_pixels(
-        depths[m],
-        defocus.apertures_file[m],
-        defocus.focus_dists_file[m],
-        defocus.focal,
-      )
-    )
-    for lo, hi in COC_BANDS:
-      mask = (coc >= lo) & (coc < hi)
-      err = (rendered - truth)[mask]
-      bands[(lo, hi)][0].append(float(np.sum(err**2)))
-      bands[(lo, hi)][1].append(err.size)
   out = {
     'floor_psnr': float(np.mean(floor)),
     'own_a0_psnr': float(np.mean(own)),
   }
-  for (lo, hi), (sse, count) in bands.items():
-    key = f'coc_{int(lo)}_{12 if hi == np.inf else int(hi)}_psnr'
-    total = sum(count)
-    out[key] = (
-      float(-10 * np.log10(sum(sse) / total)) if total else float('nan')
+  out.update(
+    coc_band_scores(
+      np.stack(rendered), defocus.images, coc_maps(test, defocus, data_dir)
     )
-    out[key.replace('_psnr', '_pixels')] = int(total // 3)
+  )
   return out
 
 
