@@ -151,6 +151,34 @@ def unseen_section(report, name):
   return lines
 
 
+def aperture_sampling_section(report):
+  """One composite cone against K averaged sub-aperture cones."""
+  lines = ['## One cone against brute-force aperture sampling', '']
+  lines += _header(report)
+  lines += [
+    'Each pixel of the thin-lens ground-truth frames rendered as the mean '
+    'of K sub-aperture cones (lens.split_aperture), K = 1 being the plain '
+    'composite cone, from the validation runs of benchmarks/unseen_scenes.py; '
+    'PSNR / SSIM against the path-traced frames, PSNR per circle-of-'
+    "confusion band, render seconds over K = 1's in the same run.",
+    '',
+    '| config | scene | params | frames | K | PSNR | SSIM | CoC 0-2 | '
+    'CoC 2-6 | CoC 6-12 | render s | s / K = 1 |',
+    '|---|---|---|---|---|---|---|---|---|---|---|---|',
+  ]
+  for config, runs in report['runs'].items():
+    for r in runs:
+      for k, row in r['k'].items():
+        lines.append(
+          f'| {config} | {r["scene"]} | {r["num_params"]:,} | '
+          f'{len(r["frames"])} | {k} | {row["psnr"]:.2f} | '
+          f'{row["ssim"]:.4f} | {row["coc_0_2_psnr"]:.2f} | '
+          f'{row["coc_2_6_psnr"]:.2f} | {row["coc_6_12_psnr"]:.2f} | '
+          f'{row["seconds"]:.0f} | {row["seconds_over_first"]:.1f}x |'
+        )
+  return lines + ['']
+
+
 def size_sweep_section(report):
   lines = ['## Model no more than the scene needs: size sweep', '']
   lines += _header(report)
@@ -445,6 +473,9 @@ def main():
   report = _load('defocus_accuracy')
   if report:
     lines += defocus_section(report)
+  report = _load('aperture_sampling')
+  if report:
+    lines += aperture_sampling_section(report)
   report = _load('stability')
   if report:
     lines += stability_section(report)
