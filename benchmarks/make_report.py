@@ -108,6 +108,8 @@ def unseen_section(report, name):
   ]
   if report.get('missing_scenes'):
     lines += ['Missing scenes: ' + ', '.join(report['missing_scenes']), '']
+  for note in report.get('notes', []):
+    lines += [f'Note: {note}', '']
   lines += [f'![unseen scenes](benchmarks/results/{name}.png)', '']
   lines += [
     '| config | params | A = 0 PSNR | A = 0 SSIM | defocus PSNR | defocus '

@@ -397,7 +397,8 @@ def keep_earlier(report: dict, path: str) -> None:
   """Carries over an earlier report's configs that this run does not redo.
 
   Only at the same budget and on the same scenes, so the report compares
-  like with like; report['commands'] then lists every command, in order.
+  like with like; report['commands'] then lists every command, in order,
+  and report['notes'] keeps the earlier notes (renamed configs, say).
   """
   if not os.path.isfile(path):
     return
@@ -417,6 +418,8 @@ def keep_earlier(report: dict, path: str) -> None:
     kept = True
   if kept:
     report['commands'] = commands + [report['command']]
+    if earlier.get('notes'):
+      report['notes'] = earlier['notes']
 
 
 def main():
