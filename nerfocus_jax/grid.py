@@ -513,7 +513,7 @@ def encode(
   return features, jnp.mean(inside.astype(features.dtype), axis=-1)
 
 
-def table_entries_for(max_resolution: int, table_factor: float = 0.25) -> int:
+def table_entries_for(max_resolution: int, table_factor: float = 4.0) -> int:
   """The table-size rule: T = the power of two >= c n_max^2 (see below).
 
   Args:
@@ -539,7 +539,7 @@ def sizing_from_scene(
   use_ndc: bool,
   min_resolution: int,
   max_log2_table_size: int,
-  table_factor: float = 0.25,
+  table_factor: float = 4.0,
 ) -> dict[str, float]:
   """Sizes a grid by the scene: its box, finest resolution and table.
 
@@ -560,10 +560,15 @@ def sizing_from_scene(
   * table: T = 2^ceil(log2(c n_max^2)), at most 2^max_log2_table_size. A
     surface crossing the box touches about n_max^2 vertices of the finest
     level per box-face area; the table holds c entries per such vertex
-    (c = table_factor; 1/4 is one entry per 2 x 2 of them, and Instant-NGP
-    resolves the remaining collisions through the coarser, dense levels),
-    and the cap bounds memory and the CPU's per-step Adam update (12 bytes
-    per parameter with Adam's two moments).
+    (c = table_factor; Instant-NGP resolves the remaining collisions
+    through the coarser, dense levels). The cap bounds memory and, on a
+    CPU, the step's time: gathers and scatter-adds into a larger table miss
+    the cache. Chosen on the validation set of unseen scenes at a 300 s
+    budget (benchmarks/results/unseen_scenes.json): c = 4 with cap 2^15
+    (Grid's defaults) against c = 1/4 with cap 2^17 kept object scenes at
+    2^15 and gave the NDC scenes 2^15 instead of 2^12 (75 instead of 67 ms
+    per step; A = 0 PSNR +1.09 and +3.93 dB); 2^17 on an object scene made
+    the step 2.5x slower and lost 3.9 dB at A = 0.
 
   Args:
     camera_centers: [N, 3] camera positions (metric scenes).

@@ -119,8 +119,8 @@ class Grid(nn.Module):
 
   num_levels: int = 12
   log2_table_size: int = 14
-  max_log2_table_size: int = 17
-  table_factor: float = 0.25
+  max_log2_table_size: int = 15
+  table_factor: float = 4.0
   num_features: int = 2
   min_resolution: int = 16
   max_resolution: int = 256

@@ -443,9 +443,13 @@ def configure_grid(
       min_radius=float(np.min(dataset.rays.radii)),
       ray_shape=_gin_value('Model.ray_shape', 'cone'),
       use_ndc=config.use_ndc,
-      min_resolution=_gin_value('Grid.min_resolution', 16),
-      max_log2_table_size=_gin_value('Grid.max_log2_table_size', 17),
-      table_factor=_gin_value('Grid.table_factor', 0.25),
+      min_resolution=_gin_value(
+        'Grid.min_resolution', models.Grid.min_resolution
+      ),
+      max_log2_table_size=_gin_value(
+        'Grid.max_log2_table_size', models.Grid.max_log2_table_size
+      ),
+      table_factor=_gin_value('Grid.table_factor', models.Grid.table_factor),
     )
     if jax.process_count() > 1:
       # Sharded loads see only this process's cameras: use process 0's.
