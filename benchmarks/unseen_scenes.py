@@ -373,7 +373,11 @@ def plot(report, path):
     n = min(len(c) for c in curves)
     t = np.mean([[p['train_seconds'] for p in c[:n]] for c in curves], 0)
     p = np.array([[q['psnr'] for q in c[:n]] for c in curves])
-    line = ax.plot(t, p.mean(0), 'o-', label=f'{name} (mean of {len(runs)})')
+    params = sorted({r['num_params'] for r in runs})
+    size = f'{params[0]:,}' + (f'-{params[-1]:,}' if len(params) > 1 else '')
+    line = ax.plot(
+      t, p.mean(0), 'o-', label=f'{name} ({size} params, mean of {len(runs)})'
+    )
     ax.fill_between(
       t,
       p.mean(0) - p.std(0),
@@ -387,7 +391,7 @@ def plot(report, path):
   ax.set_ylabel('test PSNR at A = 0 (dB)')
   ax.set_title('Validation set of unseen scenes (dotted: each scene)')
   ax.grid(alpha=0.3)
-  ax.legend()
+  ax.legend(fontsize=7, loc='lower right')
   fig.tight_layout()
   fig.savefig(path, dpi=110)
   plt.close(fig)
