@@ -72,15 +72,7 @@ def measure(name, overlays, scene, ks, args) -> dict | None:
     )
     return None
   gin_files = [unseen_scenes.BASE_GIN[layout]] + overlays
-  test, defocus = unseen_scenes.load_scene(gin_files, data_dir)
-  # The run's own steps (its config.gin) decide nothing here: the newest
-  # checkpoint is restored.
-  configs.parse_gin(
-    [os.path.join(common.REPO, g) for g in gin_files],
-    [],
-    data_dir=data_dir,
-    train_dir=train_dir,
-  )
+  test, defocus = unseen_scenes.load_scene(gin_files, data_dir, train_dir)
   config = configs.load_config()
   if config.use_ndc:
     print(f'{scene}: NDC rays; aperture splitting needs metric rays. Skipped.')

@@ -160,10 +160,17 @@ def calibrate(gin_files, data_dir, work_dir, tag) -> float:
   return per_step
 
 
-def load_scene(gin_files, data_dir):
-  """The test split and the defocus ground truth, as eval.py loads them."""
+def load_scene(gin_files, data_dir, train_dir=None):
+  """The test split and the defocus ground truth, as eval.py loads them.
+
+  The parsed gin config stays bound (configs.load_config() gives it), with
+  Config.train_dir set when train_dir is given.
+  """
   configs.parse_gin(
-    [os.path.join(common.REPO, g) for g in gin_files], [], data_dir=data_dir
+    [os.path.join(common.REPO, g) for g in gin_files],
+    [],
+    data_dir=data_dir,
+    train_dir=train_dir,
   )
   config = configs.load_config()
   return datasets.load_dataset('test', config), datasets.load_defocus(config)

@@ -32,15 +32,17 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
+import unseen_scenes  # noqa: E402
 
-CONFIGS = {
-  'ipe': ['gin_configs/demo_ipe.gin'],
-  'grid_means': [
-    'gin_configs/demo_ipe.gin',
-    'gin_configs/fields/grid_means.gin',
-  ],
-  'grid': ['gin_configs/demo_ipe.gin', 'gin_configs/fields/grid.gin'],
-}
+
+def gin_files_for(name, data_dir) -> list[str]:
+  """A config of unseen_scenes.CONFIGS on the scene's layout's base config."""
+  if name not in unseen_scenes.CONFIGS:
+    raise SystemExit(
+      f'unknown config {name!r}; known: {list(unseen_scenes.CONFIGS)}'
+    )
+  layout = unseen_scenes.scene_layout(data_dir)
+  return [unseen_scenes.BASE_GIN[layout]] + unseen_scenes.CONFIGS[name]
 
 
 def measure(gin_files, data_dir, train_dir, changes) -> dict:
@@ -147,7 +149,7 @@ def main():
   args = parser.parse_args()
   os.chdir(common.REPO)  # gin includes are relative to the repository.
   if args.measure:  # the child process: one config
-    gin_files = CONFIGS[args.measure]
+    gin_files = gin_files_for(args.measure, args.data_dir)
     train_dir = os.path.join(args.work_dir, args.measure)
     result = measure(gin_files, args.data_dir, train_dir, args.changes)
     print('RESULT ' + json.dumps(result), flush=True)
@@ -155,11 +157,9 @@ def main():
   os.makedirs(args.work_dir, exist_ok=True)
   results = {}
   for name in args.configs.split(','):
-    if name not in CONFIGS:
-      raise SystemExit(f'unknown config {name!r}; known: {list(CONFIGS)}')
     train_dir = os.path.join(args.work_dir, name)
     common.train(
-      CONFIGS[name],
+      gin_files_for(name, args.data_dir),
       [f'Config.max_steps = {args.steps}', 'Config.eval_every = 0'],
       args.data_dir,
       train_dir,
