@@ -25,7 +25,12 @@ fields/grid.gin, 6 multisamples, batch 512, 32 + 32 samples):
   change (XLA's CPU pipeline removes barriers before fusion);
 * the levels as a lax.scan, one gather and one dot per level (grid.py):
   0.29-0.40 s; rematerialising the scan body in the backward pass instead
-  of stacking its residuals costs nothing measurable and saves memory.
+  of stacking its residuals costs nothing measurable and saves memory;
+* two scans, over the dense and over the hashed levels, so each level
+  computes only its own index instead of both picked by jnp.where: no
+  gain (grid_k1, 4 alternating runs of --repeats=5 on 2 idle cores: train
+  step 0.100-0.102 s against 0.078-0.107, field forward + backward
+  0.106-0.120 s against 0.075-0.082), so the one scan stays.
 Earlier, in the one-program form, per-level gathers from slices were about
 10% faster than one gather from the whole table (a scan cannot slice levels
 of different sizes, so it gathers from the whole table with offsets),

@@ -25,7 +25,6 @@ table size); its docstring states the rule.
 """
 
 import dataclasses
-import itertools
 import math as pymath
 from typing import Optional
 
@@ -188,15 +187,14 @@ def level_corners(
 ) -> tuple[jax.Array, jax.Array]:
   """Table rows and trilinear weights of the 8 cell corners on one level.
 
-  res, size and offset may be traced scalars (a scan over levels); dense
-  is static, so only the level's own indexing is computed.
+  The level's description may be traced scalars (a scan over levels).
 
   Args:
     x: [..., 3] points in the box's unit coordinates, in [0, 1].
     res: the level's resolution n.
     size: the level's number of entries (a power of two if hashed).
     offset: the level's first row in the concatenated table.
-    dense: whether the level is indexed densely (a Python or numpy bool).
+    dense: whether the level is indexed densely.
 
   Returns:
     indices [..., 8] int32 rows of the concatenated table, and weights
@@ -210,7 +208,9 @@ def level_corners(
   w = jnp.prod(
     jnp.where(_CORNERS, frac[..., None, :], 1 - frac[..., None, :]), axis=-1
   )
-  idx = dense_indices(corners, res) if dense else hash_indices(corners, size)
+  idx = jnp.where(
+    dense, dense_indices(corners, res), hash_indices(corners, size)
+  )
   return idx + offset, w
 
 
@@ -239,13 +239,12 @@ def _weighted_read(
 ) -> jax.Array:
   """Sum over points and corners of weighted table rows, per level.
 
-  The levels are a scan (one per run of dense or of hashed levels, so
-  each computes only its own indexing), each level's corners one gather
-  and one contraction (a dot) with the weights. On XLA's CPU backend this
-  measured about 25x faster (train step, 6 multisamples) than all levels
-  in one program: there XLA fused the points' computation into every
-  corner index and level and recomputed it, and copied each level's block
-  into place; an optimization barrier does not stop it (the CPU pipeline
+  The levels are a scan, each level's corners one gather and one
+  contraction (a dot) with the weights. On XLA's CPU backend this measured
+  about 25x faster (train step, 6 multisamples) than all levels in one
+  program: there XLA fused the points' computation into every corner
+  index and level and recomputed it, and copied each level's block into
+  place; an optimization barrier does not stop it (the CPU pipeline
   removes barriers before fusion). The scan body is rematerialised in the
   backward pass rather than stacking its residuals (no slower, far less
   memory). benchmarks/grid_speed.py measures it.
@@ -260,26 +259,18 @@ def _weighted_read(
     [..., L, F]: sum_k scale[k, l] * (level l's trilinear read at x[k]).
   """
 
-  def read_levels(dense, args):
-    @jax.checkpoint
-    def level(carry, args):
-      *description, level_scale = args
-      idx, w = level_corners(x, *description, dense)  # [..., K, 8]
-      # Indices are in range by construction: skip the bounds handling.
-      values = table.at[idx].get(mode='promise_in_bounds')  # [..., K, 8, F]
-      w = w * level_scale[..., None]
-      return carry, jnp.einsum('...kc,...kcf->...f', w, values)
+  @jax.checkpoint
+  def level(carry, args):
+    *description, level_scale = args
+    idx, w = level_corners(x, *description)  # [..., K, 8]
+    # Indices are in range by construction: skip the bounds handling.
+    values = table.at[idx].get(mode='promise_in_bounds')  # [..., K, 8, F]
+    w = w * level_scale[..., None]
+    return carry, jnp.einsum('...kc,...kcf->...f', w, values)
 
-    return jax.lax.scan(level, None, args)[1]  # [levels, ..., F]
-
-  res, size, offset, dense = _per_level(layout)
-  scale = jnp.moveaxis(scale, -1, 0)
-  feats = []
-  for flag, group in itertools.groupby(range(len(dense)), lambda i: dense[i]):
-    group = np.array(list(group))
-    args = (res[group], size[group], offset[group], scale[group])
-    feats.append(read_levels(bool(flag), args))
-  return jnp.moveaxis(jnp.concatenate(feats, axis=0), 0, -2)
+  args = _per_level(layout) + (jnp.moveaxis(scale, -1, 0),)
+  _, feats = jax.lax.scan(level, None, args)  # [L, ..., F]
+  return jnp.moveaxis(feats, 0, -2)
 
 
 def interpolate(
