@@ -2,6 +2,11 @@
 
   python eval.py --gin_configs=... --data_dir=DIR --train_dir=DIR [--defocus]
 
+With --gin_bindings='Config.render_subapertures = 4' each defocus frame's
+pixel is the mean of 4 sub-aperture cones (brute-force aperture sampling,
+4x the render time; metric scenes only); the A = 0 test split always uses
+one cone.
+
 Writes TRAIN_DIR/eval/metrics.json and the renders as PNG under
 TRAIN_DIR/eval/step_N/.
 """
@@ -39,9 +44,21 @@ _SSIM_FN = jax.jit(image.compute_ssim)
 
 
 def score_images(
-  render_fn, params, rays, targets, names, config, out_dir, desc, mesh
+  render_fn,
+  params,
+  rays,
+  targets,
+  names,
+  config,
+  out_dir,
+  desc,
+  mesh,
+  num_sub=1,
 ):
   """Renders every image of rays [M, H, W] and scores it against targets.
+
+  num_sub > 1 renders each pixel as the mean of that many sub-aperture
+  cones (train_utils.render_image).
 
   Returns:
     A list of per-image dicts (name, psnr, ssim, seconds).
@@ -56,6 +73,7 @@ def score_images(
       jax.tree.map(lambda x, i=i: x[i], rays),
       config.render_chunk_size,
       mesh=mesh,
+      num_sub=num_sub,
     )
     seconds = time.time() - start
     rgb = np.clip(out['rgb'], 0, 1)
@@ -139,6 +157,8 @@ def main(argv):
   print_table(f'test split at A = 0, step {step}', per_image)
 
   if defocus is not None:
+    num_sub = config.render_subapertures
+    desc = 'defocus' if num_sub == 1 else f'defocus ({num_sub} sub-apertures)'
     per_frame = score_images(
       render_fn,
       params,
@@ -147,8 +167,9 @@ def main(argv):
       defocus.names,
       config,
       os.path.join(eval_dir, f'step_{step}_defocus'),
-      'defocus',
+      desc,
       mesh,
+      num_sub,
     )
     for r, aperture, focus in zip(
       per_frame, defocus.apertures_file, defocus.focus_dists_file, strict=True
@@ -156,6 +177,7 @@ def main(argv):
       r['aperture'] = float(aperture)
       r['focus_distance'] = float(focus)
     metrics['defocus'] = summarise(per_frame)
+    metrics['defocus']['subapertures'] = num_sub
     print_table(
       'defocus ground truth', per_frame, ('aperture', 'focus_distance')
     )

@@ -86,12 +86,15 @@ class Renderer:
       aperture=self.to_scene(aperture),
       focus_dist=self.to_scene(focus_dist),
     )
+    # Sub-aperture sampling only where there is an aperture to split.
+    num_sub = self.config.render_subapertures if aperture > 0 else 1
     return train_utils.render_image(
       self.render_fn,
       self.params,
       rays,
       self.config.render_chunk_size,
       mesh=self.mesh,
+      num_sub=num_sub,
     )
 
   def metric_depth(self, out):

@@ -18,7 +18,9 @@ PSNR and SSIM against the path-traced frames, the PSNR per circle-of-
 confusion band (unseen_scenes.COC_BANDS) and the render seconds, with each
 K's seconds over K = 1's from the same run. Forward-facing scenes are
 skipped: their rays are in NDC, where lens.split_aperture does not apply
-(Config.train_subapertures rejects NDC for the same reason). K = 16 costs
+(Config.train_subapertures and render_subapertures reject NDC for the same
+reason). K > 1 renders as eval.py and render.py do with
+Config.render_subapertures = K (train_utils.render_image). K = 16 costs
 16 times the render: --frame_stride=N scores every N-th frame only (the
 frames cycle through 3 lens settings per view, so take N prime to 3).
 Writes benchmarks/results/NAME.json.
@@ -46,15 +48,18 @@ from nerfocus_jax import utils  # noqa: E402
 
 
 def render_frames(render_fn, params, rays, num_sub, chunk, seed):
-  """[M, H, W, 3] defocus frames, each pixel the mean of num_sub sub-cones."""
+  """[M, H, W, 3] defocus frames, each pixel the mean of num_sub sub-cones.
+
+  The path eval.py and render.py take with Config.render_subapertures.
+  """
   frames = []
   for m in range(rays.origins.shape[0]):
     frame = jax.tree.map(lambda x: x[m], rays)  # noqa: B023
-    if num_sub > 1:
-      key = jax.random.fold_in(jax.random.PRNGKey(seed), m)
-      frame = train_utils.split_rays_aperture(key, frame, num_sub)
-    rgb = train_utils.render_image(render_fn, params, frame, chunk)['rgb']
-    frames.append(rgb.mean(axis=-2) if num_sub > 1 else rgb)
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), m)
+    out = train_utils.render_image(
+      render_fn, params, frame, chunk, num_sub=num_sub, rng=key
+    )
+    frames.append(out['rgb'])
   return np.clip(np.stack(frames), 0.0, 1.0)
 
 

@@ -26,9 +26,11 @@ Three runs of the same config (default: gin_configs/demo_ipe.gin) and seed:
   ``_lr3`` and ``_lr30`` change the focus learning-rate multiplier
   (Config.focus_lr_mult, default 10).
 
---data_dir picks another defocused variant of the demo scene (made by
-tools/make_scene.py --train_lens random --eval_from data/demo_blender, so it
-shares the test views); --name names its results.
+--data_dir picks another defocused scene, made by tools/make_scene.py
+--train_lens random --eval_from DIR (a variant of the demo, or of a
+validation scene: it shares DIR's test views, and all_in_focus trains on
+DIR); --base_gin picks the config (gin_configs/demo.gin: the grid field);
+--name names its results.
 
 Each is evaluated on the same all-in-focus test views at A = 0 and on the
 thin-lens ground truth (eval.py --defocus); the two scenes share their
@@ -78,6 +80,19 @@ RUNS = {
 }
 
 
+def all_in_focus_dir(data_dir):
+  """The all-in-focus render of a defocused scene (its 'eval_from').
+
+  make_scene.py --eval_from records it in scene_info.json, absolute or
+  relative to the repository; scenes without it are the demo's variants.
+  """
+  info = utils.load_json(os.path.join(data_dir, 'scene_info.json'))
+  source = info.get('eval_from')
+  if source is None:
+    return configs.DEMO_DATA_DIR
+  return os.path.normpath(os.path.join(configs.REPO_DIR, source))
+
+
 def plot(results, work_dir, out_path, data_dir):
   """Test view 0 at A = 0: ground truth and each run, side by side."""
   import matplotlib  # noqa: PLC0415
@@ -94,7 +109,7 @@ def plot(results, work_dir, out_path, data_dir):
     if os.path.isfile(path):
       label = f'{r["run"]} (test mean {r["psnr"]:.2f} dB)'
       panels.append((label, iio.imread(path)))
-  truth = os.path.join(configs.DEMO_DATA_DIR, 'test', 'r_0.png')
+  truth = os.path.join(all_in_focus_dir(data_dir), 'test', 'r_0.png')
   panels.append(('all-in-focus ground truth', iio.imread(truth)))
   fig, axes = plt.subplots(1, len(panels), figsize=(2.4 * len(panels), 2.8))
   for ax, (title, img) in zip(axes, panels, strict=True):
@@ -141,7 +156,7 @@ def main():
   results = []
   for name in args.runs.split(','):
     defocused, extra = RUNS[name]
-    run_data = data_dir if defocused else configs.DEMO_DATA_DIR
+    run_data = data_dir if defocused else all_in_focus_dir(data_dir)
     train_dir = os.path.join(args.work_dir, name)
     bindings = extra + [
       f'Config.seed = {args.seed}',

@@ -60,6 +60,13 @@ class Config:
   # (lens.split_aperture): costs that many times the rays per step; 1 is the
   # plain composite cone. Metric rays only (not with use_ndc).
   train_subapertures: int = 1
+  # Render each pixel of a defocus render (eval.py --defocus, render.py;
+  # aperture > 0) as the mean of this many sub-aperture cones
+  # (lens.split_aperture, brute-force aperture sampling): that many times
+  # the render time for a truer blur where the circle of confusion is large
+  # (benchmarks/aperture_sampling.py). 1 is the plain composite cone; A = 0
+  # renders always use one. Metric rays only (not with use_ndc).
+  render_subapertures: int = 1
   # Learn each training image's focus distance jointly with the scene (for
   # photos whose focus is unknown; a recorded one is then only reported), one
   # parameter per image started mid-range in disparity (learned_focus.py).
@@ -182,6 +189,7 @@ def validate_config(config: Config):
     'max_nonfinite_steps',
     'keep_checkpoints',
     'train_subapertures',
+    'render_subapertures',
   )
   for name in positive_ints:
     if getattr(config, name) < 1:
@@ -196,6 +204,11 @@ def validate_config(config: Config):
   if config.train_subapertures > 1 and config.use_ndc:
     raise ConfigError(
       'Config.train_subapertures > 1 needs metric rays: it is not supported '
+      'with Config.use_ndc'
+    )
+  if config.render_subapertures > 1 and config.use_ndc:
+    raise ConfigError(
+      'Config.render_subapertures > 1 needs metric rays: it is not supported '
       'with Config.use_ndc'
     )
   if config.learn_focus and config.use_ndc:

@@ -315,6 +315,10 @@ def split_rays_aperture(
   )
 
 
+# One compile per sub-aperture count, shared by every render_image call.
+_split_rays_jit = jax.jit(split_rays_aperture, static_argnums=2)
+
+
 def lossfun_mse(
   rgb: jax.Array, target: jax.Array, weights: Optional[jax.Array] = None
 ) -> jax.Array:
@@ -685,6 +689,8 @@ def render_image(
   chunk_size: int,
   progress: Optional[Callable[[int, int], None]] = None,
   mesh: Optional[Any] = None,
+  num_sub: int = 1,
+  rng: Optional[jax.Array] = None,
 ) -> dict[str, np.ndarray]:
   """Renders rays of any batch shape in fixed-size chunks.
 
@@ -693,37 +699,64 @@ def render_image(
   chunk is split over its devices (chunk_size is rounded up to a multiple
   of the device count), so N devices render N times the rays per call.
 
+  With num_sub > 1 every ray is rendered as num_sub sub-aperture rays
+  (split_rays_aperture) and each output is their mean: brute-force
+  aperture sampling of a defocus render (Config.render_subapertures). A
+  call then renders chunk_size // num_sub rays' sub-rays, about chunk_size
+  rays. The rings' turns come from rng folded with the chunk's start, so
+  the same rng gives every frame of a size the same pattern (no flicker
+  in a video).
+
   Args:
     render_fn: from create_render_fn.
     params: model parameters (replicated over the mesh, if any).
-    rays: a Rays with batch shape [...] (e.g. [H, W]).
+    rays: a Rays with batch shape [...] (e.g. [H, W]); metric when
+      num_sub > 1.
     chunk_size: rays per call.
     progress: optional callback(done, total).
     mesh: an optional parallel.make_mesh() mesh.
+    num_sub: sub-aperture rays per ray (>= 1); 1 renders the rays as given.
+    rng: PRNG key of the sub-apertures' turns (num_sub > 1); None: key 0.
 
   Returns:
     'rgb' [..., 3], 'depth' [...] and 'acc' [...] as numpy arrays.
   """
+  if num_sub < 1:
+    raise ValueError(f'num_sub must be >= 1, got {num_sub}')
+  if num_sub > 1 and rng is None:
+    rng = jax.random.PRNGKey(0)
+  pixels = max(1, chunk_size // num_sub)
   if mesh is not None:
-    chunk_size = parallel.round_up_chunk(chunk_size, mesh)
+    pixels = parallel.round_up_chunk(pixels, mesh)
   batch_shape = rays.origins.shape[:-1]
   flat = jax.tree.map(lambda x: np.asarray(x).reshape(-1, x.shape[-1]), rays)
   total = flat.origins.shape[0]
   chunks = []
-  for start in range(0, total, chunk_size):
-    stop = min(start + chunk_size, total)
+  for start in range(0, total, pixels):
+    stop = min(start + pixels, total)
     n = stop - start
     chunk = jax.tree.map(
-      functools.partial(_pad_slice, start=start, stop=stop, size=chunk_size),
+      functools.partial(_pad_slice, start=start, stop=stop, size=pixels),
       flat,
     )
+    if num_sub > 1:
+      chunk = jax.tree.map(
+        lambda x: np.asarray(x).reshape(-1, x.shape[-1]),
+        _split_rays_jit(jax.random.fold_in(rng, start), chunk, num_sub),
+      )
     if mesh is not None:
       chunk = parallel.shard_batch(mesh, chunk)
     out = render_fn(params, chunk)
     if jax.process_count() > 1:
       # Each process holds only its devices' rays: gather the whole chunk.
       out = multihost_utils.process_allgather(out, tiled=True)
-    chunks.append({k: np.asarray(v)[:n] for k, v in out.items()})
+    out = {k: np.asarray(v) for k, v in out.items()}
+    if num_sub > 1:
+      out = {
+        k: v.reshape(pixels, num_sub, *v.shape[1:]).mean(axis=1)
+        for k, v in out.items()
+      }
+    chunks.append({k: v[:n] for k, v in out.items()})
     if progress is not None:
       progress(stop, total)
   result = {}

@@ -106,6 +106,27 @@ def test_eval_writes_metrics(trained):
   assert os.path.isfile(os.path.join(straight, 'eval', 'step_20', 'r_0.png'))
 
 
+def test_eval_defocus_with_subapertures(trained):
+  """Config.render_subapertures: the defocus frames average sub-cones."""
+  scene, straight, _ = trained
+  path = os.path.join(straight, 'eval', 'metrics.json')
+  if not os.path.isfile(path):  # Run alone, without test_eval_writes_metrics.
+    run_tool('eval.py', *common(scene, straight), '--defocus')
+  plain = json.load(open(path))
+  proc = run_tool(
+    'eval.py',
+    *common(scene, straight, 'Config.render_subapertures = 4'),
+    '--defocus',
+  )
+  assert '4 sub-apertures' in proc.stderr
+  metrics = json.load(open(path))
+  assert metrics['defocus']['subapertures'] == 4
+  assert plain['defocus']['subapertures'] == 1
+  # A = 0 renders one cone per pixel either way; the defocus frames differ.
+  assert metrics['psnr'] == pytest.approx(plain['psnr'], abs=1e-4)
+  assert metrics['defocus']['psnr'] != plain['defocus']['psnr']
+
+
 @pytest.mark.parametrize(
   'args, video',
   [
@@ -122,6 +143,15 @@ def test_eval_writes_metrics(trained):
     (
       ['--mode=path', '--num_frames=3', '--fstop=2', '--focal_length=0.05'],
       'path.mp4',
+    ),
+    (
+      [
+        '--mode=focus_sweep',
+        '--num_frames=3',
+        '--pose_index=1',
+        '--gin_bindings=Config.render_subapertures = 3',
+      ],
+      'focus_sweep_001.mp4',
     ),
   ],
 )

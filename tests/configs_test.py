@@ -53,6 +53,11 @@ def test_defaults_use_demo():
     ('Config.train_data_sharding = "some"', 'train_data_sharding'),
     ('Config.train_subapertures = 0', 'train_subapertures'),
     ('Config.train_subapertures = 4\nConfig.use_ndc = True', 'metric rays'),
+    ('Config.render_subapertures = 0', 'render_subapertures'),
+    (
+      'Config.render_subapertures = 4\nConfig.use_ndc = True',
+      'render_subapertures > 1 needs metric rays',
+    ),
   ],
 )
 def test_bad_values_are_named(binding, message):

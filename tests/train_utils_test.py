@@ -8,6 +8,7 @@ import numpy as np
 
 from nerfocus_jax import datasets
 from nerfocus_jax import train_utils
+from nerfocus_jax import utils
 
 
 def _setup(config):
@@ -152,6 +153,82 @@ def test_split_pinhole_rays_render_like_the_ray(debug_config):
 
   one, many = render_both({'params': state.params}, rays, split)
   np.testing.assert_allclose(many.mean(axis=-2), one, atol=1e-5)
+
+
+def _moment_render_fn(params, rays):
+  """A stand-in field whose outputs are moments of the rays, [C] -> [C]."""
+  del params
+  return {
+    'rgb': rays.origins,
+    'depth': rays.directions[..., 0],
+    'acc': jnp.sum(rays.origins**2, axis=-1),
+  }
+
+
+def test_render_image_subapertures_average_the_sub_rays():
+  """Each output is the mean over the pixel's sub-aperture rays.
+
+  Reference, from the sub-aperture geometry (lens.split_aperture): the ring
+  of centres averages to the chief ray's origin, every centre lies at
+  distance rho = (A / 2) sqrt((1 - 1 / K) / 2) from it, and every sub-ray
+  passes through o + l d, so the directions average to d. Hence the mean
+  origin is o and the mean squared origin is |o|^2 + rho^2, whatever the
+  ring's turn. 5 x 7 pixels in chunks of 3 (12 rays // K = 4): the last
+  chunk is padded.
+  """
+  rng = np.random.default_rng(0)
+  shape = (5, 7)
+  num_sub = 4
+
+  def field(width, scale=1.0):
+    return jnp.asarray(rng.normal(size=(*shape, width)) * scale, jnp.float32)
+
+  directions = field(3, 0.2).at[..., 2].set(-1.0)
+  aperture = jnp.asarray(rng.uniform(0.1, 0.8, (*shape, 1)), jnp.float32)
+  rays = utils.Rays(
+    origins=field(3),
+    directions=directions,
+    viewdirs=directions / jnp.linalg.norm(directions, axis=-1, keepdims=True),
+    radii=jnp.full((*shape, 1), 1e-3),
+    near=jnp.full((*shape, 1), 0.5),
+    far=jnp.full((*shape, 1), 5.0),
+    aperture=aperture,
+    focus_dist=jnp.asarray(rng.uniform(1.0, 4.0, (*shape, 1)), jnp.float32),
+    ndc_near=jnp.zeros((*shape, 1)),
+    ndc_focal=jnp.zeros((*shape, 1)),
+  )
+  out = train_utils.render_image(
+    _moment_render_fn, None, rays, 12, num_sub=num_sub
+  )
+  rho = np.asarray(aperture[..., 0]) / 2 * np.sqrt((1 - 1 / num_sub) / 2)
+  origins = np.asarray(rays.origins, np.float64)
+  assert out['rgb'].shape == (*shape, 3) and out['acc'].shape == shape
+  np.testing.assert_allclose(out['rgb'], origins, atol=1e-5)
+  np.testing.assert_allclose(out['depth'], directions[..., 0], atol=1e-5)
+  np.testing.assert_allclose(
+    out['acc'], np.sum(origins**2, axis=-1) + rho**2, rtol=1e-5, atol=1e-5
+  )
+  # Without sub-apertures the mean squared origin has no ring term.
+  plain = train_utils.render_image(_moment_render_fn, None, rays, 12)
+  assert np.all(out['acc'] - plain['acc'] > 0.5 * rho**2)
+  # The same key gives the same render (no flicker between frames).
+  again = train_utils.render_image(
+    _moment_render_fn, None, rays, 12, num_sub=num_sub
+  )
+  np.testing.assert_array_equal(again['acc'], out['acc'])
+
+
+def test_render_image_subapertures_of_a_pinhole_match_one_cone(debug_config):
+  """With A = 0 the sub-rays are the ray: the model renders the same image."""
+  config = debug_config()
+  dataset, model, state, _, _ = _setup(config)
+  render_fn = train_utils.create_render_fn(model, config)
+  rays = jax.tree.map(lambda x: x[0], dataset.rays)
+  rays = rays.replace(aperture=jnp.zeros_like(rays.aperture))
+  one = train_utils.render_image(render_fn, state.params, rays, 96)
+  many = train_utils.render_image(render_fn, state.params, rays, 96, num_sub=3)
+  np.testing.assert_allclose(many['rgb'], one['rgb'], atol=1e-5)
+  np.testing.assert_allclose(many['acc'], one['acc'], atol=1e-5)
 
 
 def test_step_with_subapertures_trains(debug_config):
