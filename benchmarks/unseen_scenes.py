@@ -31,6 +31,12 @@ Reported per scene and as mean +/- std over scenes:
   the gain that defocus rendering buys is defocus PSNR minus this;
 * parameters, steps, training-loop seconds.
 
+Separate calibrations of configs whose steps cost the same differ by their
+noise (10-15 % on a shared 2-core machine): --steps_as=CONFIG gives every
+config CONFIG's steps instead (e.g. P-training on against off, whose train
+steps measured 0.065 against 0.066 CPU s in one process), so the comparison
+is at equal steps and equal time.
+
 Finished runs (and calibrations) in --work_dir are reused; a missing scene
 is named and skipped. Configs are names from CONFIGS or NAME=a.gin+b.gin
 (overlays on demo_ipe.gin / llff_demo_ipe.gin; 'default' is today's
@@ -291,7 +297,14 @@ def run_one(name, overlays, scene, args) -> dict | None:
     result = utils.load_json(result_path)
     if result.get('budget_s') == args.budget_s:
       return result
-  per_step = calibrate(gin_files, data_dir, args.work_dir, f'{name}_{layout}')
+  # --steps_as: the step count of another config, whose step costs the same.
+  cal_name, cal_files = name, gin_files
+  if args.steps_as:
+    cal_name = args.steps_as
+    cal_files = [BASE_GIN[layout]] + CONFIGS[cal_name]
+  per_step = calibrate(
+    cal_files, data_dir, args.work_dir, f'{cal_name}_{layout}'
+  )
   steps = max(100, int(args.budget_s / per_step) // 100 * 100)
   bindings = [f'Config.max_steps = {steps}', 'Config.eval_every = 0']
   curve_path = os.path.join(train_dir, 'curve.json')
@@ -336,6 +349,7 @@ def run_one(name, overlays, scene, args) -> dict | None:
     'gin_configs': gin_files,
     'budget_s': args.budget_s,
     'seconds_per_step_calibrated': per_step,
+    'calibrated_as': cal_name,
     'steps': steps,
     'train_seconds': curve[-1]['train_seconds'],
     'wall_loop_seconds': common.loop_seconds(train_dir),
@@ -443,6 +457,16 @@ def main():
   parser.add_argument('--budget_s', type=float, default=900.0)
   parser.add_argument('--work_dir', default='/tmp/nerfocus_unseen')
   parser.add_argument('--name', default='unseen_scenes')
+  parser.add_argument(
+    '--steps_as',
+    default=None,
+    choices=sorted(CONFIGS),
+    help=(
+      "Give every config this config's calibrated steps: for configs whose "
+      'step costs the same (P-training on or off, another kernel schedule), '
+      'so separate calibrations add only their noise.'
+    ),
+  )
   args = parser.parse_args()
   os.chdir(common.REPO)  # gin includes are relative to the repository.
   config_files = parse_configs(args.configs)
