@@ -175,8 +175,10 @@ class Frame:
       where no surface).
     focal: focal length of the render, pixels.
     level: index of the resolution level.
-    final: whether this is the finest level.
+    final: whether this is the view's last frame (the finest level, or its
+      sub-aperture refinement when one follows).
     seconds: render time of this level.
+    subapertures: sub-aperture cones averaged per pixel (1: one cone).
   """
 
   view: View
@@ -186,6 +188,7 @@ class Frame:
   level: int
   final: bool
   seconds: float
+  subapertures: int = 1
 
 
 def view_rays(
@@ -409,6 +412,7 @@ def render_cancellable(
   chunk_size: int,
   is_current: Callable[[], bool],
   mesh: Optional[Any] = None,
+  num_sub: int = 1,
 ) -> dict[str, np.ndarray]:
   """train_utils.render_image that stops between chunks when superseded.
 
@@ -419,6 +423,7 @@ def render_cancellable(
     chunk_size: rays per call (fixed: one compiled shape).
     is_current: called before each chunk; False cancels.
     mesh: optional device mesh.
+    num_sub: sub-aperture rays per pixel (train_utils.render_image).
 
   Returns:
     'rgb' [H, W, 3], 'depth' [H, W], 'acc' [H, W].
@@ -433,7 +438,13 @@ def render_cancellable(
 
   check()
   return train_utils.render_image(
-    render_fn, params, rays, chunk_size, progress=check, mesh=mesh
+    render_fn,
+    params,
+    rays,
+    chunk_size,
+    progress=check,
+    mesh=mesh,
+    num_sub=num_sub,
   )
 
 
@@ -456,7 +467,11 @@ class ProgressiveRenderer:
     chunk_sizes: list[int],
     mesh: Optional[Any] = None,
     preview_seconds: float = 0.25,
+    subapertures: int = 1,
   ):
+    if subapertures < 1:
+      raise ValueError(f'subapertures must be >= 1, got {subapertures}')
+    self.subapertures = subapertures
     self.render_fn = render_fn
     self.params = params
     self.dataset = dataset
@@ -524,7 +539,9 @@ class ProgressiveRenderer:
         best = i
     return best
 
-  def render_level(self, view: View, index: int, generation: int) -> Frame:
+  def render_level(
+    self, view: View, index: int, generation: int, num_sub: int = 1
+  ) -> Frame:
     """Renders one level of view (raises CancelledError when superseded)."""
     height, width = level_size(self.levels[index], view.aspect)
     rays, focal = view_rays(self.dataset, view, height, width)
@@ -536,15 +553,17 @@ class ProgressiveRenderer:
       self.chunk_sizes[index],
       lambda: self.generation.value == generation,
       mesh=self.mesh,
+      num_sub=num_sub,
     )
     seconds = time.perf_counter() - start
-    padded = -(-height * width // self.chunk_sizes[index])
-    rate = padded * self.chunk_sizes[index] / max(seconds, 1e-6)
-    # A running mean of the throughput picks the next preview level.
-    if self.rays_per_second is None:
-      self.rays_per_second = rate
-    else:
-      self.rays_per_second = 0.5 * (self.rays_per_second + rate)
+    if num_sub == 1:
+      padded = -(-height * width // self.chunk_sizes[index])
+      rate = padded * self.chunk_sizes[index] / max(seconds, 1e-6)
+      # A running mean of the throughput picks the next preview level.
+      if self.rays_per_second is None:
+        self.rays_per_second = rate
+      else:
+        self.rays_per_second = 0.5 * (self.rays_per_second + rate)
     return Frame(
       view=view,
       rgb=np.clip(out['rgb'], 0.0, 1.0).astype(np.float32),
@@ -553,6 +572,7 @@ class ProgressiveRenderer:
       level=index,
       final=index == len(self.levels) - 1,
       seconds=seconds,
+      subapertures=num_sub,
     )
 
   def _run(self):
@@ -566,9 +586,18 @@ class ProgressiveRenderer:
         generation = self.generation.value
         first = self.preview_level(view.aspect)
         count = len(self.levels)
+      refine = self.subapertures > 1 and view.aperture > 0
       try:
         for index in range(first, count):
           frame = self.render_level(view, index, generation)
+          if refine:
+            frame = dataclasses.replace(frame, final=False)
+          self.generation.check(generation)
+          self.on_frame(frame)
+        if refine:
+          frame = self.render_level(
+            view, count - 1, generation, self.subapertures
+          )
           self.generation.check(generation)
           self.on_frame(frame)
       except CancelledError:

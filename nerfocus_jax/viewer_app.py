@@ -116,6 +116,7 @@ class ViewerApp:
       chunks,
       mesh=self.mesh,
       preview_seconds=preview_seconds,
+      subapertures=config.render_subapertures,
     )
     c2w = dataset.camtoworlds[pose_index][:3, :4].astype(np.float64)
     self.start_c2w = c2w
@@ -440,6 +441,8 @@ class ViewerApp:
     height, width = frame.depth.shape
     levels = len(self.renderer.levels)
     state = 'done' if frame.final else 'refining'
+    if frame.subapertures > 1:
+      state += f', {frame.subapertures} sub-apertures'
     self.gui_status.content = (
       f'{width}x{height} in {frame.seconds:.2f} s (level {frame.level + 1}'
       f'/{levels}, {state}); A = {frame.view.aperture:.4g}, '

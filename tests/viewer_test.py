@@ -271,6 +271,38 @@ def test_progressive_renderer_refines_and_newer_request_wins():
     renderer.stop()
 
 
+def test_progressive_renderer_adds_a_subaperture_frame():
+  """subapertures = 3: a view with an aperture ends with the refined frame."""
+  frames, calls = [], []
+  renderer = viewer.ProgressiveRenderer(
+    fake_render_fn(calls),
+    None,
+    FakeDataset(),
+    frames.append,
+    levels=[16, 32],
+    chunk_sizes=[256, 255],
+    subapertures=3,
+  )
+  try:
+    renderer.request(viewer.View(np.eye(4)[:3], 0.7, 1.0, 0.2, 3.0))
+    assert renderer.wait_idle(30)
+    assert [(f.level, f.final, f.subapertures) for f in frames] == [
+      (0, False, 1),
+      (1, False, 1),
+      (1, True, 3),
+    ]
+    # 255 rays per call: 85 pixels' 3 sub-rays each, the same call size.
+    assert calls[-1] == 255 and frames[-1].rgb.shape == (32, 32, 3)
+    # A pinhole view has nothing to split: no refinement frame.
+    frames.clear()
+    renderer.request(viewer.View(np.eye(4)[:3], 0.7, 1.0, 0.0, 3.0))
+    assert renderer.wait_idle(30)
+    assert [(f.final, f.subapertures) for f in frames][-1] == (True, 1)
+    assert len([f for f in frames if f.final]) == 1
+  finally:
+    renderer.stop()
+
+
 # -- The viewer on a trained run, in this process.
 
 
