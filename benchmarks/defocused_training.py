@@ -11,7 +11,8 @@ Three runs of the same config (default: gin_configs/demo_ipe.gin) and seed:
   sub-aperture rays whose colours are averaged (Config.train_subapertures,
   lens.split_aperture): 4x the rays and the time per step;
   ``lens_aware_sub4_b64`` does it at a quarter of the pixels per step (64),
-  the rays per step of the other runs, and ``lens_aware_b64`` is its
+  the rays per step of the other runs (``lens_aware_sub4_b128``: the same
+  for the grid config's 512 rays), and ``lens_aware_b64`` is its
   control (64 pixels, one cone each); ``lens_aware_b1024`` spends
   lens_aware_sub4's rays per step on 4x the pixels instead;
 * ``pinhole``: the same photos trained as pinholes
@@ -64,6 +65,12 @@ RUNS = {
     ['Config.train_subapertures = 4', 'Config.batch_size = 64'],
   ),
   'lens_aware_b64': (True, ['Config.batch_size = 64']),
+  # The grid config's 512 rays per step (gin_configs/demo.gin) as 128
+  # pixels' 4 sub-aperture rays.
+  'lens_aware_sub4_b128': (
+    True,
+    ['Config.train_subapertures = 4', 'Config.batch_size = 128'],
+  ),
   'lens_aware_b1024': (True, ['Config.batch_size = 1024']),
   'lens_aware_learned_focus': (True, ['Config.learn_focus = True']),
   'lens_aware_learned_focus_lr3': (
