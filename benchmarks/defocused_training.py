@@ -100,6 +100,37 @@ def all_in_focus_dir(data_dir):
   return os.path.normpath(os.path.join(configs.REPO_DIR, source))
 
 
+def make_command(data_dir, info, train_views):
+  """The make_scene.py command that renders the defocused scene again."""
+  source = all_in_focus_dir(data_dir)
+  counts = [
+    f'--num_{split}='
+    + str(
+      len(
+        utils.load_json(os.path.join(source, f'transforms_{split}.json'))[
+          'frames'
+        ]
+      )
+    )
+    for split in ('val', 'test')
+  ]
+  return ' '.join(
+    [
+      'python tools/make_scene.py --layout=blender',
+      f'--scene_seed={info.get("scene_seed", 0)}',
+      f'--seed={info["seed"]}',
+      f'--samples={info["samples"]}',
+      f'--defocus_samples={info["defocus_samples"]}',
+      f'--num_train={train_views}',
+      *counts,
+      '--train_lens=random',
+      f'--max_train_coc_px={info["max_train_coc_px"]:g}',
+      f'--eval_from={_display_path(source)}',
+      f'--out_dir={_display_path(data_dir)}',
+    ]
+  )
+
+
 def plot(results, work_dir, out_path, data_dir):
   """Test view 0 at A = 0: ground truth and each run, side by side."""
   import matplotlib  # noqa: PLC0415
@@ -243,7 +274,10 @@ def main():
         'max_train_coc_px': info.get('max_train_coc_px'),
         'train_views': len(meta['frames']),
         'aperture_range': [float(apertures.min()), float(apertures.max())],
+        'eval_from': _display_path(all_in_focus_dir(data_dir)),
+        'make_command': make_command(data_dir, info, len(meta['frames'])),
       },
+      'base_gin': args.base_gin,
       'results': results,
       'gaps': gaps,
     },

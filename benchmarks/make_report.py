@@ -264,20 +264,29 @@ def price_section(report):
 
 def defocused_training_section(report, stem):
   scene = report['scene']
+  eval_from = scene.get('eval_from', 'data/demo_blender')
   title = '## Training from defocused photos'
   if stem != 'defocused_training':
-    title += f' ({scene["max_train_coc_px"]:g} px variant)'
+    of = '' if eval_from == 'data/demo_blender' else f'{eval_from}, '
+    title += f' ({of}{scene["max_train_coc_px"]:g} px variant)'
   lines = [title, ''] + _header(report)
   data_dir = scene.get('data_dir', 'data/demo_blender_defocused')
   if not data_dir.startswith('data/'):
+    command = scene.get('make_command') or (
+      'python tools/make_scene.py --layout blender --train_lens random '
+      f'--max_train_coc_px {scene["max_train_coc_px"]:g} '
+      f'--eval_from data/demo_blender --out_dir {data_dir}'
+    )
     lines += [
       f'The photos ({data_dir}) are not shipped; make them with '
-      '`python tools/make_scene.py --layout blender --train_lens random '
-      f'--max_train_coc_px {scene["max_train_coc_px"]:g} '
-      f'--eval_from data/demo_blender --out_dir {data_dir}` (Blender venv, '
-      'see README).',
+      f'`{command}` (Blender venv, see README).',
       '',
     ]
+  lines.append(
+    f'Config: {report.get("base_gin", "gin_configs/demo_ipe.gin")} '
+    '(the run names add the settings below).'
+  )
+  lines.append('')
   lines += [
     f'{scene["train_views"]} training views, each through its own thin lens '
     f'(apertures {scene["aperture_range"][0]:.3f} to '
