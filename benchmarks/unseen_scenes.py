@@ -32,7 +32,7 @@ Reported per scene and as mean +/- std over scenes:
 * parameters, steps, training-loop seconds.
 
 Separate calibrations of configs whose steps cost the same differ by their
-noise (10-15 % on a shared 2-core machine): --steps_as=CONFIG gives every
+noise (10-18 % on a shared 2-core machine): --steps_as=CONFIG gives every
 config CONFIG's steps instead (e.g. P-training on against off, whose train
 steps measured 0.065 against 0.066 CPU s in one process), so the comparison
 is at equal steps and equal time.
@@ -423,7 +423,8 @@ def keep_earlier(report: dict, path: str) -> None:
 
   Only at the same budget and on the same scenes, so the report compares
   like with like; report['commands'] then lists every command, in order,
-  and report['notes'] keeps the earlier notes (renamed configs, say).
+  and report['notes'] keeps the earlier notes (renamed configs, say), also
+  when this run lists every earlier config again (it reuses their runs).
   """
   if not os.path.isfile(path):
     return
@@ -433,18 +434,17 @@ def keep_earlier(report: dict, path: str) -> None:
   ):
     return
   commands = earlier.get('commands') or [earlier['command']]
-  kept = False
   for name, runs in earlier.get('runs', {}).items():
     if name in report['configs'] or not runs:
       continue
     report['runs'][name] = runs
     report['summary'][name] = earlier['summary'][name]
     report['configs'][name] = earlier['configs'][name]
-    kept = True
-  if kept:
-    report['commands'] = commands + [report['command']]
-    if earlier.get('notes'):
-      report['notes'] = earlier['notes']
+  # The history stays even when every config is listed again: reused runs
+  # were trained by the earlier commands, and the notes explain them.
+  report['commands'] = commands + [report['command']]
+  if earlier.get('notes'):
+    report['notes'] = earlier['notes']
 
 
 def main():
