@@ -76,7 +76,7 @@ def measure(name, overlays, scene, ks, args) -> dict | None:
       file=sys.stderr,
     )
     return None
-  gin_files = [unseen_scenes.BASE_GIN[layout]] + overlays
+  gin_files = unseen_scenes.gin_files_of(layout, overlays)
   test, defocus = unseen_scenes.load_scene(gin_files, data_dir, train_dir)
   config = configs.load_config()
   if config.use_ndc:

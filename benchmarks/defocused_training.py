@@ -100,20 +100,16 @@ def all_in_focus_dir(data_dir):
   return os.path.normpath(os.path.join(configs.REPO_DIR, source))
 
 
-def make_command(data_dir, info, train_views):
-  """The make_scene.py command that renders the defocused scene again."""
-  source = all_in_focus_dir(data_dir)
-  counts = [
-    f'--num_{split}='
-    + str(
-      len(
-        utils.load_json(os.path.join(source, f'transforms_{split}.json'))[
-          'frames'
-        ]
-      )
-    )
-    for split in ('val', 'test')
-  ]
+def make_command(data_dir, source, info, train_views):
+  """The make_scene.py command that renders the defocused scene again.
+
+  source: its all-in-focus render (all_in_focus_dir), whose val/test
+  counts the command repeats.
+  """
+  counts = []
+  for split in ('val', 'test'):
+    meta = utils.load_json(os.path.join(source, f'transforms_{split}.json'))
+    counts.append(f'--num_{split}={len(meta["frames"])}')
   return ' '.join(
     [
       'python tools/make_scene.py --layout=blender',
@@ -131,7 +127,7 @@ def make_command(data_dir, info, train_views):
   )
 
 
-def plot(results, work_dir, out_path, data_dir):
+def plot(results, work_dir, out_path, data_dir, source):
   """Test view 0 at A = 0: ground truth and each run, side by side."""
   import matplotlib  # noqa: PLC0415
 
@@ -147,7 +143,7 @@ def plot(results, work_dir, out_path, data_dir):
     if os.path.isfile(path):
       label = f'{r["run"]} (test mean {r["psnr"]:.2f} dB)'
       panels.append((label, iio.imread(path)))
-  truth = os.path.join(all_in_focus_dir(data_dir), 'test', 'r_0.png')
+  truth = os.path.join(source, 'test', 'r_0.png')
   panels.append(('all-in-focus ground truth', iio.imread(truth)))
   fig, axes = plt.subplots(1, len(panels), figsize=(2.4 * len(panels), 2.8))
   for ax, (title, img) in zip(axes, panels, strict=True):
@@ -184,17 +180,19 @@ def main():
   )
   args = parser.parse_args()
   data_dir = os.path.abspath(args.data_dir)
+  # The all-in-focus source: all_in_focus trains on it, the plot shows it.
+  source = all_in_focus_dir(data_dir)
   json_path = os.path.join(args.out, args.name + '.json')
   png_path = os.path.join(args.out, args.name + '.png')
   if args.plot_only:
     report = utils.load_json(json_path)
-    plot(report['results'], args.work_dir, png_path, data_dir)
+    plot(report['results'], args.work_dir, png_path, data_dir, source)
     return
   os.makedirs(args.work_dir, exist_ok=True)
   results = []
   for name in args.runs.split(','):
     defocused, extra = RUNS[name]
-    run_data = data_dir if defocused else all_in_focus_dir(data_dir)
+    run_data = data_dir if defocused else source
     train_dir = os.path.join(args.work_dir, name)
     bindings = extra + [
       f'Config.seed = {args.seed}',
@@ -274,15 +272,17 @@ def main():
         'max_train_coc_px': info.get('max_train_coc_px'),
         'train_views': len(meta['frames']),
         'aperture_range': [float(apertures.min()), float(apertures.max())],
-        'eval_from': _display_path(all_in_focus_dir(data_dir)),
-        'make_command': make_command(data_dir, info, len(meta['frames'])),
+        'eval_from': _display_path(source),
+        'make_command': make_command(
+          data_dir, source, info, len(meta['frames'])
+        ),
       },
       'base_gin': args.base_gin,
       'results': results,
       'gaps': gaps,
     },
   )
-  plot(results, args.work_dir, png_path, data_dir)
+  plot(results, args.work_dir, png_path, data_dir, source)
   for r in results:
     print(
       f'{r["run"]:14s} A=0 {r["psnr"]:6.2f} dB  defocus '

@@ -121,6 +121,11 @@ def parse_configs(text: str) -> dict[str, list[str]]:
   return out
 
 
+def gin_files_of(layout: str, overlays: list[str]) -> list[str]:
+  """A config's gin files: its layout's base config, then its overlays."""
+  return [BASE_GIN[layout]] + list(overlays)
+
+
 def scene_layout(data_dir: str) -> str:
   """'blender' or 'llff', from the scene's scene_info.json."""
   return utils.load_json(os.path.join(data_dir, 'scene_info.json'))['layout']
@@ -290,7 +295,7 @@ def run_one(name, overlays, scene, args) -> dict | None:
   """Trains, evaluates and scores one config on one scene."""
   data_dir = os.path.join(args.data_root, scene)
   layout = scene_layout(data_dir)
-  gin_files = [BASE_GIN[layout]] + overlays
+  gin_files = gin_files_of(layout, overlays)
   train_dir = os.path.join(args.work_dir, f'{name}_{scene}')
   result_path = os.path.join(train_dir, 'unseen_result.json')
   if os.path.isfile(result_path):
@@ -301,7 +306,7 @@ def run_one(name, overlays, scene, args) -> dict | None:
   cal_name, cal_files = name, gin_files
   if args.steps_as:
     cal_name = args.steps_as
-    cal_files = [BASE_GIN[layout]] + CONFIGS[cal_name]
+    cal_files = gin_files_of(layout, CONFIGS[cal_name])
   per_step = calibrate(
     cal_files, data_dir, args.work_dir, f'{cal_name}_{layout}'
   )

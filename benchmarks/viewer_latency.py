@@ -42,7 +42,7 @@ def gin_files_for(name, data_dir) -> list[str]:
       f'unknown config {name!r}; known: {list(unseen_scenes.CONFIGS)}'
     )
   layout = unseen_scenes.scene_layout(data_dir)
-  return [unseen_scenes.BASE_GIN[layout]] + unseen_scenes.CONFIGS[name]
+  return unseen_scenes.gin_files_of(layout, unseen_scenes.CONFIGS[name])
 
 
 def measure(gin_files, data_dir, train_dir, changes) -> dict:

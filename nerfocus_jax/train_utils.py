@@ -740,10 +740,8 @@ def render_image(
       flat,
     )
     if num_sub > 1:
-      chunk = jax.tree.map(
-        lambda x: np.asarray(x).reshape(-1, x.shape[-1]),
-        _split_rays_jit(jax.random.fold_in(rng, start), chunk, num_sub),
-      )
+      split = _split_rays_jit(jax.random.fold_in(rng, start), chunk, num_sub)
+      chunk = utils.rays_reshape(split, (pixels * num_sub,))
     if mesh is not None:
       chunk = parallel.shard_batch(mesh, chunk)
     out = render_fn(params, chunk)
