@@ -38,13 +38,18 @@ steps measured 0.065 against 0.066 CPU s in one process), so the comparison
 is at equal steps and equal time.
 
 Finished runs (and calibrations) in --work_dir are reused; a missing scene
-is named and skipped. Configs are names from CONFIGS or NAME=a.gin+b.gin
-(overlays on demo_ipe.gin / llff_demo_ipe.gin; 'default' is today's
-demo.gin / llff_demo.gin). Writes benchmarks/results/NAME.json and NAME.png.
+is named and skipped. Both are tied to their gin files' text
+(gin_fingerprint): a calibration of a changed config is redone, and a run
+directory trained from other gin files is an error, not a silent reuse.
+Configs are names from CONFIGS or NAME=a.gin+b.gin (overlays on
+demo_ipe.gin / llff_demo_ipe.gin; 'default' is today's demo.gin /
+llff_demo.gin). Writes benchmarks/results/NAME.json and NAME.png.
 """
 
 import argparse
+import hashlib
 import os
+import re
 import resource
 import shutil
 import sys
@@ -126,6 +131,34 @@ def gin_files_of(layout: str, overlays: list[str]) -> list[str]:
   return [BASE_GIN[layout]] + list(overlays)
 
 
+def gin_fingerprint(gin_files: list[str]) -> str:
+  """A hash of the gin files' bindings, their includes expanded in place.
+
+  Comments and blank lines do not count, so a reworded comment keeps the
+  fingerprint. Code defaults (a gin configurable's default argument) are not
+  covered: a change there still needs a new --work_dir.
+  """
+  digest = hashlib.sha256()
+
+  def add(path, depth):
+    if depth > 16:
+      raise SystemExit(f'{path}: gin includes nest deeper than 16')
+    with open(os.path.join(common.REPO, path)) as f:
+      lines = [ln.strip() for ln in f.read().splitlines()]
+    for line in lines:
+      if not line or line.startswith('#'):
+        continue
+      included = re.fullmatch(r"include\s+['\"](.+)['\"]", line)
+      if included:
+        add(included.group(1), depth + 1)
+      else:
+        digest.update(line.encode() + b'\n')
+
+  for path in gin_files:
+    add(path, 0)
+  return digest.hexdigest()[:16]
+
+
 def scene_layout(data_dir: str) -> str:
   """'blender' or 'llff', from the scene's scene_info.json."""
   return utils.load_json(os.path.join(data_dir, 'scene_info.json'))['layout']
@@ -141,11 +174,22 @@ def timed_train(gin_files, bindings, data_dir, train_dir, log) -> float:
 
 
 def calibrate(gin_files, data_dir, work_dir, tag) -> float:
-  """Seconds per training step of a config on a scene's layout (cached)."""
+  """Seconds per training step of a config on a scene's layout (cached).
+
+  The cache holds {tag: {'seconds_per_step', 'gin_fingerprint'}}; an entry
+  of other gin files is measured again. A bare number (caches written before
+  fingerprints) is taken as it is.
+  """
   path = os.path.join(work_dir, 'calibration.json')
   cache = utils.load_json(path) if os.path.isfile(path) else {}
-  if tag in cache:
-    return cache[tag]
+  fingerprint = gin_fingerprint(gin_files)
+  entry = cache.get(tag)
+  if isinstance(entry, float):
+    return entry
+  if entry is not None:
+    if entry['gin_fingerprint'] == fingerprint:
+      return entry['seconds_per_step']
+    print(f'  {tag}: its gin files changed since calibration; measuring again')
   seconds = []
   for steps in CALIBRATION_STEPS:
     train_dir = os.path.join(work_dir, 'calibration', f'{tag}_{steps}')
@@ -166,7 +210,7 @@ def calibrate(gin_files, data_dir, work_dir, tag) -> float:
   # Compilation noise can make the difference tiny or negative.
   per_step = max(per_step, seconds[1] / CALIBRATION_STEPS[1] / 4)
   print(f'  {tag}: {per_step * 1000:.1f} ms per step (CPU s / cores)')
-  cache[tag] = per_step
+  cache[tag] = {'seconds_per_step': per_step, 'gin_fingerprint': fingerprint}
   utils.save_json(path, cache)
   return per_step
 
@@ -291,12 +335,39 @@ def score_run(train_dir, step, test, defocus, data_dir) -> dict:
   return out
 
 
+def check_run_config(train_dir: str, name: str, gin_files: list[str]) -> str:
+  """The gin files' fingerprint, written to (or checked against) train_dir.
+
+  Exits with a message if train_dir was trained from other gin files, so a
+  config name that now means something else never reuses an old run. A
+  directory from before fingerprints is taken as it is.
+  """
+  fingerprint = gin_fingerprint(gin_files)
+  path = os.path.join(train_dir, 'unseen_config.json')
+  if os.path.isfile(path):
+    recorded = utils.load_json(path)
+    if recorded['gin_fingerprint'] != fingerprint:
+      raise SystemExit(
+        f'config {name}: {train_dir} was trained from '
+        f'{recorded["gin_configs"]} (fingerprint '
+        f'{recorded["gin_fingerprint"]}), not from {gin_files} '
+        f'({fingerprint}); remove it or use another --work_dir'
+      )
+  elif not os.path.isdir(train_dir):
+    os.makedirs(train_dir)
+    utils.save_json(
+      path, {'gin_configs': gin_files, 'gin_fingerprint': fingerprint}
+    )
+  return fingerprint
+
+
 def run_one(name, overlays, scene, args) -> dict | None:
   """Trains, evaluates and scores one config on one scene."""
   data_dir = os.path.join(args.data_root, scene)
   layout = scene_layout(data_dir)
   gin_files = gin_files_of(layout, overlays)
   train_dir = os.path.join(args.work_dir, f'{name}_{scene}')
+  fingerprint = check_run_config(train_dir, name, gin_files)
   result_path = os.path.join(train_dir, 'unseen_result.json')
   if os.path.isfile(result_path):
     result = utils.load_json(result_path)
@@ -352,6 +423,7 @@ def run_one(name, overlays, scene, args) -> dict | None:
     'scene': scene,
     'layout': layout,
     'gin_configs': gin_files,
+    'gin_fingerprint': fingerprint,
     'budget_s': args.budget_s,
     'seconds_per_step_calibrated': per_step,
     'calibrated_as': cal_name,

@@ -1,0 +1,90 @@
+"""The benchmark cache of benchmarks/unseen_scenes.py: what it reuses."""
+
+import importlib.util
+import os
+import sys
+
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope='module')
+def unseen():
+  sys.path.insert(0, os.path.join(REPO, 'benchmarks'))
+  spec = importlib.util.spec_from_file_location(
+    'unseen_scenes', os.path.join(REPO, 'benchmarks', 'unseen_scenes.py')
+  )
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
+
+
+def write(path, text):
+  path.write_text(text)
+  return str(path)
+
+
+def test_fingerprint_follows_includes_and_ignores_comments(unseen, tmp_path):
+  inner = write(tmp_path / 'inner.gin', 'Config.batch_size = 512\n')
+  outer = write(tmp_path / 'outer.gin', f"include '{inner}'\nConfig.lr = 1\n")
+  reworded = write(
+    tmp_path / 'reworded.gin',
+    f"# a new comment\n\ninclude '{inner}'\n  Config.lr = 1\n",
+  )
+  base = unseen.gin_fingerprint([outer])
+  assert unseen.gin_fingerprint([reworded]) == base
+  (tmp_path / 'inner.gin').write_text('Config.batch_size = 256\n')
+  assert unseen.gin_fingerprint([outer]) != base
+
+
+def test_the_shipped_default_and_the_ipe_mlp_differ(unseen):
+  ipe = unseen.gin_files_of('blender', unseen.CONFIGS['ipe'])
+  default = unseen.gin_files_of('blender', unseen.CONFIGS['default'])
+  assert unseen.gin_fingerprint(ipe) != unseen.gin_fingerprint(default)
+  # Two names for the same files share their calibration's meaning.
+  grid_means = unseen.gin_files_of('blender', unseen.CONFIGS['grid_means'])
+  assert unseen.gin_fingerprint(grid_means) == unseen.gin_fingerprint(default)
+
+
+def test_calibration_is_measured_again_when_the_config_changes(
+  unseen, tmp_path, monkeypatch
+):
+  calls = []
+
+  def fake_timed_train(_gin_files, bindings, *_):
+    calls.append(bindings[0])
+    steps = int(bindings[0].split('=')[1])
+    return 5.0 + 0.01 * steps * (1 + len(calls) // 3)
+
+  monkeypatch.setattr(unseen, 'timed_train', fake_timed_train)
+  config = write(tmp_path / 'a.gin', 'Config.batch_size = 512\n')
+  work = str(tmp_path / 'work')
+  os.makedirs(work)
+  first = unseen.calibrate([config], 'data', work, 'a_blender')
+  assert first == pytest.approx(0.01)
+  assert unseen.calibrate([config], 'data', work, 'a_blender') == first
+  assert len(calls) == 2
+  (tmp_path / 'a.gin').write_text('Config.batch_size = 1024\n')
+  second = unseen.calibrate([config], 'data', work, 'a_blender')
+  assert len(calls) == 4
+  assert second == pytest.approx(0.02)
+
+
+def test_a_bare_number_from_an_old_cache_is_kept(unseen, tmp_path):
+  config = write(tmp_path / 'a.gin', 'Config.batch_size = 512\n')
+  (tmp_path / 'calibration.json').write_text('{"a_blender": 0.075}')
+  assert unseen.calibrate([config], 'data', str(tmp_path), 'a_blender') == 0.075
+
+
+def test_a_run_dir_of_other_gin_files_is_an_error(unseen, tmp_path):
+  a = write(tmp_path / 'a.gin', 'Config.batch_size = 512\n')
+  b = write(tmp_path / 'b.gin', 'Config.batch_size = 1024\n')
+  train_dir = str(tmp_path / 'run_object_1')
+  fingerprint = unseen.check_run_config(train_dir, 'run', [a])
+  assert unseen.check_run_config(train_dir, 'run', [a]) == fingerprint
+  with pytest.raises(SystemExit, match='remove it or use another'):
+    unseen.check_run_config(train_dir, 'run', [b])
+  legacy = tmp_path / 'legacy_object_1'
+  legacy.mkdir()
+  assert unseen.check_run_config(str(legacy), 'legacy', [b]) != fingerprint
