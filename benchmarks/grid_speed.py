@@ -10,6 +10,18 @@ their downweights, then the head; for the IPE MLP, the MLPs on encoded
 inputs as benchmarks/step_speed.py does); their ratio; train and render
 rays/s; parameter counts. Writes benchmarks/results/grid_speed.json.
 
+  python benchmarks/grid_speed.py --interleave=BLOCKS --configs=A,B [...]
+
+times only the train steps, alternating: each config's step is built and
+compiled in turn, then timed in BLOCKS rounds of --repeats steps each, the
+configs in turn within a round, so load on a shared machine falls on all
+of them alike. Reported per config: the median over rounds of seconds per
+step (wall clock, and process CPU time over the cores) and of its ratio to
+the first config in the same round. That is the test of whether two
+configs' steps cost the same (unseen_scenes.py --steps_as). Configs are
+names from CONFIGS or NAME=a.gin+b.gin (overlays on demo_ipe.gin). Writes
+benchmarks/results/grid_speed_interleaved.json.
+
 Formulations of the grid read measured on the 2-core CPU (train step of
 fields/grid.gin, 6 multisamples, batch 512, 32 + 32 samples):
 * all 12 levels in one program, each level's corners gathered from its
@@ -41,6 +53,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import sys
 import tempfile
 import time
@@ -65,6 +78,20 @@ CONFIGS = {
   'grid_k1': ([DEMO, GRID], ['Grid.num_multisamples = 1']),
   'grid_k6_both': ([DEMO, GRID], ['Grid.coarse_multisamples = None']),
 }
+
+
+def parse_configs(text):
+  """'grid,NAME=a.gin+b.gin' -> {name: (gin files, bindings)}."""
+  out = {}
+  for item in filter(None, text.split(',')):
+    name, _, files = item.partition('=')
+    if files:
+      out[name] = ([DEMO] + files.split('+'), [])
+    elif name in CONFIGS:
+      out[name] = CONFIGS[name]
+    else:
+      raise SystemExit(f'unknown config {name!r}; known: {list(CONFIGS)}')
+  return out
 
 
 def time_fn(fn, repeats):
@@ -157,8 +184,13 @@ def field_fwd_bwd(model, params, batch, rng):
   return lambda: jax.block_until_ready(fn(params, inputs, v))
 
 
-def measure(name, gin_files, bindings, repeats, data_dir, render_chunk):
-  """Times the train step, the field alone and rendering for one config."""
+def build_step(gin_files, bindings, data_dir):
+  """One config's jitted train step on a scene's rays, compiled.
+
+  Returns (run_step, holder, model, config, data, sizing): run_step() takes
+  one step and blocks; holder keeps the state. The step is compiled here,
+  while this config's gin bindings are the parsed ones.
+  """
   with tempfile.TemporaryDirectory() as tmp:
     configs.parse_gin(gin_files, bindings, data_dir=data_dir, train_dir=tmp)
     config = configs.load_config()
@@ -176,7 +208,6 @@ def measure(name, gin_files, bindings, repeats, data_dir, render_chunk):
       lr_fn,
     )
   )
-  rng = np.random.default_rng(0)
   num_pixels = data.rays.origins.shape[0]
   holder = {'state': state, 'rng': jax.random.PRNGKey(1), 'step': 0}
 
@@ -190,6 +221,17 @@ def measure(name, gin_files, bindings, repeats, data_dir, render_chunk):
     )
     jax.block_until_ready(stats['loss'])
 
+  run_step()
+  return run_step, holder, model, config, data, sizing
+
+
+def measure(name, gin_files, bindings, repeats, data_dir, render_chunk):
+  """Times the train step, the field alone and rendering for one config."""
+  run_step, holder, model, config, data, sizing = build_step(
+    gin_files, bindings, data_dir
+  )
+  batch = config.batch_size
+  rng = np.random.default_rng(0)
   step_time = time_fn(run_step, repeats)
   field_time = time_fn(
     field_fwd_bwd(model, holder['state'].params, batch, rng), repeats
@@ -223,6 +265,73 @@ def measure(name, gin_files, bindings, repeats, data_dir, render_chunk):
   return result
 
 
+def cpu_seconds():
+  """This process's CPU time (user + system) over the machine's cores."""
+  usage = resource.getrusage(resource.RUSAGE_SELF)
+  return (usage.ru_utime + usage.ru_stime) / os.cpu_count()
+
+
+def interleaved(config_files, repeats, blocks, data_dir):
+  """Train-step seconds of several configs, timed in alternating rounds."""
+  steps = {}
+  for name, (gin_files, bindings) in config_files.items():
+    run_step, holder, model, config, _, _ = build_step(
+      gin_files, bindings, data_dir
+    )
+    run_step()
+    steps[name] = (run_step, holder, model, config, gin_files, bindings)
+  wall = {name: [] for name in steps}
+  cpu = {name: [] for name in steps}
+  for block in range(blocks):
+    for name, (run_step, *_) in steps.items():
+      start, start_cpu = time.perf_counter(), cpu_seconds()
+      for _ in range(repeats):
+        run_step()
+      wall[name].append((time.perf_counter() - start) / repeats)
+      cpu[name].append((cpu_seconds() - start_cpu) / repeats)
+    print(
+      f'round {block + 1}/{blocks}: '
+      + ', '.join(f'{n} {wall[n][-1] * 1000:.1f} ms' for n in steps),
+      flush=True,
+    )
+  first = next(iter(steps))
+  results = []
+  for name, (_, holder, model, config, gin_files, bindings) in steps.items():
+    results.append(
+      {
+        'config': name,
+        'gin_files': gin_files,
+        'bindings': bindings,
+        'batch_size': config.batch_size,
+        'num_samples': list(model.num_samples),
+        'num_params': models.num_params(holder['state'].params),
+        'step_s_per_round': wall[name],
+        'cpu_step_s_per_round': cpu[name],
+        'step_s': float(np.median(wall[name])),
+        'cpu_step_s': float(np.median(cpu[name])),
+        'step_over_first': float(np.median(np.divide(wall[name], wall[first]))),
+        'cpu_step_over_first': float(
+          np.median(np.divide(cpu[name], cpu[first]))
+        ),
+      }
+    )
+  return results
+
+
+def write_report(results, path):
+  """The results with the command and the machine, as JSON at path."""
+  report = {
+    'command': ' '.join(['python'] + sys.argv),
+    'machine': f'{platform.machine()}, {os.cpu_count()} cores, '
+    f'{len(jax.devices())} {jax.devices()[0].platform} device(s) in process '
+    '(shared with other jobs: compare ratios within this run)',
+    'jax': jax.__version__,
+    'results': results,
+  }
+  with open(path, 'w') as f:
+    json.dump(report, f, indent=2)
+
+
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument('--configs', default='ipe,grid,grid_k1,grid_k6_both')
@@ -230,10 +339,25 @@ def main():
   parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
   parser.add_argument('--render_chunk', type=int, default=1024)
   parser.add_argument('--out', default='benchmarks/results')
+  parser.add_argument(
+    '--interleave',
+    type=int,
+    default=0,
+    help='Time only the train steps, in this many alternating rounds.',
+  )
   args = parser.parse_args()
+  config_files = parse_configs(args.configs)
+  os.makedirs(args.out, exist_ok=True)
+  if args.interleave:
+    results = interleaved(
+      config_files, args.repeats, args.interleave, args.data_dir
+    )
+    for r in results:
+      print(json.dumps({k: v for k, v in r.items() if 'round' not in k}))
+    write_report(results, os.path.join(args.out, 'grid_speed_interleaved.json'))
+    return
   results = []
-  for name in args.configs.split(','):
-    gin_files, bindings = CONFIGS[name]
+  for name, (gin_files, bindings) in config_files.items():
     result = measure(
       name, gin_files, bindings, args.repeats, args.data_dir, args.render_chunk
     )
@@ -245,17 +369,7 @@ def main():
       r['train_rays_over_ipe'] = (
         r['train_rays_per_s'] / by_name['ipe']['train_rays_per_s']
       )
-  os.makedirs(args.out, exist_ok=True)
-  report = {
-    'command': ' '.join(['python'] + sys.argv),
-    'machine': f'{platform.machine()}, {os.cpu_count()} cores, '
-    f'{len(jax.devices())} {jax.devices()[0].platform} device(s) in process '
-    '(shared with other jobs: compare ratios within this run)',
-    'jax': jax.__version__,
-    'results': results,
-  }
-  with open(os.path.join(args.out, 'grid_speed.json'), 'w') as f:
-    json.dump(report, f, indent=2)
+  write_report(results, os.path.join(args.out, 'grid_speed.json'))
 
 
 if __name__ == '__main__':
