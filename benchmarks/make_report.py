@@ -68,6 +68,32 @@ def grid_speed_section(report):
   return lines + ['']
 
 
+def grid_speed_interleaved_section(report):
+  """Train steps of several configs timed in alternating rounds."""
+  lines = ['## Train steps timed side by side (grid_speed --interleave)', '']
+  lines += _header(report)
+  first = report['results'][0]['config']
+  lines += [
+    f'| config | params | step ms (wall) | CPU s / cores | x {first} (wall) | '
+    f'x {first} (CPU) |',
+    '|---|---|---|---|---|---|',
+  ]
+  for r in report['results']:
+    lines.append(
+      f'| {r["config"]} | {r["num_params"]:,} | {r["step_s"] * 1000:.1f} | '
+      f'{r["cpu_step_s"]:.3f} | {r["step_over_first"]:.2f} | '
+      f'{r["cpu_step_over_first"]:.2f} |'
+    )
+  rounds = len(report['results'][0]['step_s_per_round'])
+  lines += [
+    '',
+    f'Medians over {rounds} rounds; a ratio is the median of the per-round '
+    'ratios, so load that changes between rounds cancels.',
+    '',
+  ]
+  return lines
+
+
 def speed_accuracy_section(report, name):
   lines = [f'## Speed against accuracy ({name})', ''] + _header(report)
   lines += [f'![speed and accuracy](benchmarks/results/{name}.png)', '']
@@ -467,6 +493,9 @@ def main():
   report = _load('grid_speed')
   if report:
     lines += grid_speed_section(report)
+  report = _load('grid_speed_interleaved')
+  if report:
+    lines += grid_speed_interleaved_section(report)
   for name in sorted(os.listdir(common.RESULTS)):
     if name.startswith('speed_accuracy') and name.endswith('.json'):
       stem = name[: -len('.json')]
