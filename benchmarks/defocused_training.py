@@ -17,6 +17,10 @@ Three runs of the same config (default: gin_configs/demo_ipe.gin) and seed:
   lens_aware_sub4's rays per step on 4x the pixels instead;
 * ``pinhole``: the same photos trained as pinholes
   (Config.use_image_lens = False), so the blur is baked into the scene;
+* ``lens_aware_nop`` / ``pinhole_nop``: the two without P-training (the
+  sharp kernel alone): the photos' own lenses already give the field wide
+  frustums of many sizes, so the extra blur kernels may only cost
+  sharpness;
 * ``all_in_focus``: the all-in-focus photos of the same scene
   (data/demo_blender), the ceiling (``all_in_focus_b1024``: at 1024 pixels
   per step, lens_aware_b1024's ceiling);
@@ -56,6 +60,10 @@ from nerfocus_jax import learned_focus  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
 DEFOCUSED_DIR = os.path.join(configs.REPO_DIR, 'data', 'demo_blender_defocused')
+NO_P_TRAINING = [
+  'Config.blur_kernel_sizes = (1,)',
+  'Config.blur_kernel_probs = (1.0,)',
+]
 # Run name -> (trains on the defocused photos, extra gin bindings).
 RUNS = {
   'lens_aware': (True, []),
@@ -82,6 +90,10 @@ RUNS = {
     ['Config.learn_focus = True', 'Config.focus_lr_mult = 30.0'],
   ),
   'pinhole': (True, ['Config.use_image_lens = False']),
+  # Without P-training (the sharp kernel alone): defocused photos through
+  # their own lenses already give wide frustums of many sizes.
+  'lens_aware_nop': (True, NO_P_TRAINING),
+  'pinhole_nop': (True, ['Config.use_image_lens = False'] + NO_P_TRAINING),
   'all_in_focus': (False, []),
   'all_in_focus_b1024': (False, ['Config.batch_size = 1024']),
 }
