@@ -151,6 +151,26 @@ def unseen_section(report, name):
       f'{_pm(summary, "defocus_gain_db")} | {_pm(summary, "coc_0_2_psnr")} | '
       f'{_pm(summary, "coc_2_6_psnr")} | {_pm(summary, "coc_6_12_psnr")} |'
     )
+  with_regions = {
+    c: s
+    for c, s in report['summary'].items()
+    if np.isfinite(s.get('a0_edge_psnr', {}).get('mean', np.nan))
+  }
+  if with_regions:
+    lines += [
+      '',
+      'Where the A = 0 error is: PSNR over the pixels within 2 px of a true '
+      'depth edge (silhouettes and occlusions) and over the other surface '
+      'pixels, mean +/- std over scenes (per scene in the JSON).',
+      '',
+      '| config | A = 0 edges | A = 0 surfaces |',
+      '|---|---|---|',
+    ]
+    for config, summary in with_regions.items():
+      lines.append(
+        f'| {config} | {_pm(summary, "a0_edge_psnr")} | '
+        f'{_pm(summary, "a0_surface_psnr")} |'
+      )
   lines += [
     '',
     '| config | scene | steps | train s | A = 0 PSNR | SSIM | defocus PSNR '

@@ -92,6 +92,12 @@ SCENES = ('object_1', 'object_2', 'forward_3', 'forward_4')
 CALIBRATION_STEPS = (200, 1000)
 STAGES = (0.25, 0.5, 1.0)
 COC_BANDS = ((0.0, 2.0), (2.0, 6.0), (6.0, np.inf))
+# The A = 0 error near depth edges (silhouettes, occlusions) apart from the
+# rest of the surfaces: pixels within EDGE_WIDTH_PX of a 4-neighbour pair
+# where one hits a surface and the other does not, or whose depths differ
+# by more than EDGE_DEPTH_JUMP (a fraction).
+EDGE_WIDTH_PX = 2
+EDGE_DEPTH_JUMP = 0.1
 METRICS = (
   'psnr',
   'ssim',
@@ -103,6 +109,8 @@ METRICS = (
   'coc_0_2_psnr',
   'coc_2_6_psnr',
   'coc_6_12_psnr',
+  'a0_edge_psnr',
+  'a0_surface_psnr',
   'num_params',
   'steps',
   'train_seconds',
@@ -335,6 +343,89 @@ def score_run(train_dir, step, test, defocus, data_dir) -> dict:
   return out
 
 
+def depth_edges(
+  depth: np.ndarray, width: int = EDGE_WIDTH_PX, jump: float = EDGE_DEPTH_JUMP
+) -> np.ndarray:
+  """[H, W] bool: the pixels within width px (Chebyshev) of a depth edge.
+
+  Args:
+    depth: [H, W] depths; NaN, inf or <= 0 where no surface was hit.
+    width: how far the edge mask reaches from an edge, in pixels.
+    jump: the relative depth difference between neighbours that is an edge.
+  """
+  hit = np.isfinite(depth) & (depth > 0)
+  log_depth = np.log(np.where(hit, depth, 1.0))
+  edge = np.zeros(depth.shape, bool)
+  for axis in (0, 1):
+    lo = [slice(None)] * 2
+    hi = [slice(None)] * 2
+    lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+    lo, hi = tuple(lo), tuple(hi)
+    cut = (hit[lo] != hit[hi]) | (
+      hit[lo]
+      & hit[hi]
+      & (np.abs(log_depth[lo] - log_depth[hi]) > np.log1p(jump))
+    )
+    edge[lo] |= cut
+    edge[hi] |= cut
+  padded = np.pad(edge, width)
+  h, w = depth.shape
+  grown = np.zeros_like(edge)
+  for dy in range(2 * width + 1):
+    for dx in range(2 * width + 1):
+      grown |= padded[dy : dy + h, dx : dx + w]
+  return grown
+
+
+def test_view_depths(test, data_dir) -> np.ndarray | None:
+  """[N, H, W] true depths of the test views, or None where some are missing.
+
+  Object scenes carry them in the test split; forward-facing scenes have
+  DATA_DIR/depth/imageNNN.npy for the frames with defocus truth.
+  """
+  if getattr(test, 'depths', None) is not None:
+    return test.depths
+  rows = getattr(test, 'poses_bounds_indices', None)
+  if rows is None:
+    return None
+  paths = [
+    os.path.join(data_dir, 'depth', f'image{int(r):03d}.npy') for r in rows
+  ]
+  if not all(os.path.isfile(p) for p in paths):
+    return None
+  return np.stack([np.load(p) for p in paths])
+
+
+def region_scores(train_dir, step, test, data_dir) -> dict:
+  """A = 0 PSNR over the test views' depth-edge pixels and over the rest.
+
+  Returns {'a0_edge_psnr', 'a0_surface_psnr': dB over all views' pixels
+  pooled, 'a0_edge_fraction', 'a0_surface_fraction': their share of the
+  pixels}; surface is every other pixel that hits a surface (background
+  pixels are in neither). Empty where the scene has no test-view depths.
+  """
+  depths = test_view_depths(test, data_dir)
+  if depths is None:
+    return {}
+  eval_dir = os.path.join(train_dir, 'eval', f'step_{step}')
+  sums = {'edge': [0.0, 0], 'surface': [0.0, 0]}
+  for i, name in enumerate(test.names):
+    render = _read(os.path.join(eval_dir, os.path.splitext(name)[0] + '.png'))
+    err = np.mean((render - test.images[i]) ** 2, -1)
+    edge = depth_edges(depths[i])
+    hit = np.isfinite(depths[i]) & (depths[i] > 0)
+    for region, mask in (('edge', edge), ('surface', hit & ~edge)):
+      sums[region][0] += float(err[mask].sum())
+      sums[region][1] += int(mask.sum())
+  total = depths.size
+  out = {}
+  for region, (se, n) in sums.items():
+    psnr = float(-10 * np.log10(se / n)) if se > 0 else np.inf
+    out[f'a0_{region}_psnr'] = psnr if n else np.nan
+    out[f'a0_{region}_fraction'] = n / total
+  return out
+
+
 def check_run_config(train_dir: str, name: str, gin_files: list[str]) -> str:
   """The gin files' fingerprint, written to (or checked against) train_dir.
 
@@ -372,6 +463,10 @@ def run_one(name, overlays, scene, args) -> dict | None:
   if os.path.isfile(result_path):
     result = utils.load_json(result_path)
     if result.get('budget_s') == args.budget_s:
+      if 'a0_edge_psnr' not in result:
+        test, _ = load_scene(gin_files, data_dir)
+        result.update(region_scores(train_dir, result['steps'], test, data_dir))
+        utils.save_json(result_path, result)
       return result
   # --steps_as: the step count of another config, whose step costs the same.
   cal_name, cal_files = name, gin_files
@@ -438,6 +533,7 @@ def run_one(name, overlays, scene, args) -> dict | None:
     'curve': curve,
   }
   result.update(score_run(train_dir, steps, test, defocus, data_dir))
+  result.update(region_scores(train_dir, steps, test, data_dir))
   result['defocus_gain_db'] = result['defocus_psnr'] - result['own_a0_psnr']
   utils.save_json(result_path, result)
   return result
@@ -447,10 +543,11 @@ def summarise(results: list[dict]) -> dict:
   """Mean and std over scenes of every metric, for one config."""
   out = {}
   for key in METRICS:
-    values = np.array([r[key] for r in results], np.float64)
+    values = np.array([r.get(key, np.nan) for r in results], np.float64)
+    finite = values[np.isfinite(values)]
     out[key] = {
-      'mean': float(np.nanmean(values)),
-      'std': float(np.nanstd(values)),
+      'mean': float(finite.mean()) if finite.size else np.nan,
+      'std': float(finite.std()) if finite.size else np.nan,
     }
   out['scenes'] = [r['scene'] for r in results]
   return out
