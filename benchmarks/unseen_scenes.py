@@ -38,7 +38,8 @@ steps measured 0.065 against 0.066 CPU s in one process), so the comparison
 is at equal steps and equal time.
 
 Finished runs (and calibrations) in --work_dir are reused; a missing scene
-is named and skipped. Both are tied to their gin files' text
+is named and skipped; --reuse_only trains nothing (it rescores and reports
+the finished runs, skipping the rest). Both are tied to their gin files' text
 (gin_fingerprint): a calibration of a changed config is redone, and a run
 directory trained from other gin files is an error, not a silent reuse.
 Configs are names from CONFIGS or NAME=a.gin+b.gin (overlays on
@@ -458,8 +459,11 @@ def run_one(name, overlays, scene, args) -> dict | None:
   layout = scene_layout(data_dir)
   gin_files = gin_files_of(layout, overlays)
   train_dir = os.path.join(args.work_dir, f'{name}_{scene}')
-  fingerprint = check_run_config(train_dir, name, gin_files)
   result_path = os.path.join(train_dir, 'unseen_result.json')
+  if args.reuse_only and not os.path.isfile(result_path):
+    print(f'  no finished run in {train_dir}: skipped (--reuse_only)')
+    return None
+  fingerprint = check_run_config(train_dir, name, gin_files)
   if os.path.isfile(result_path):
     result = utils.load_json(result_path)
     if result.get('budget_s') == args.budget_s:
@@ -468,6 +472,9 @@ def run_one(name, overlays, scene, args) -> dict | None:
         result.update(region_scores(train_dir, result['steps'], test, data_dir))
         utils.save_json(result_path, result)
       return result
+  if args.reuse_only:
+    print(f'  {train_dir} is of another budget: skipped (--reuse_only)')
+    return None
   # --steps_as: the step count of another config, whose step costs the same.
   cal_name, cal_files = name, gin_files
   if args.steps_as:
@@ -632,6 +639,12 @@ def main():
   parser.add_argument('--work_dir', default='/tmp/nerfocus_unseen')
   parser.add_argument('--name', default='unseen_scenes')
   parser.add_argument(
+    '--reuse_only',
+    action='store_true',
+    help='Report the finished runs in --work_dir and train nothing: a '
+    'config or scene without one is skipped.',
+  )
+  parser.add_argument(
     '--steps_as',
     default=None,
     choices=sorted(CONFIGS),
@@ -676,6 +689,8 @@ def main():
     for scene in scenes:
       print(f'{name} on {scene} ...', flush=True)
       result = run_one(name, overlays, scene, args)
+      if result is None:
+        continue
       runs.append(result)
       print(
         f'  {scene}: A = 0 {result["psnr"]:.2f} dB, defocus '
@@ -683,6 +698,8 @@ def main():
         f'{result["train_seconds"]:.0f} s)',
         flush=True,
       )
+    if not runs:
+      continue
     report['runs'][name] = runs
     report['summary'][name] = summarise(runs)
   os.makedirs(common.RESULTS, exist_ok=True)

@@ -125,3 +125,15 @@ def test_region_scores_pool_the_error_by_region(unseen, tmp_path):
   assert scores['a0_surface_psnr'] == np.inf
   inner = np.isfinite(depth[0]) & ~edges
   assert scores['a0_surface_fraction'] == inner.sum() / 256
+
+
+def test_reuse_only_skips_a_missing_run_and_creates_nothing(unseen, tmp_path):
+  args = types.SimpleNamespace(
+    data_root=os.path.join(REPO, 'data', 'validation'),
+    work_dir=str(tmp_path),
+    budget_s=300.0,
+    reuse_only=True,
+    steps_as=None,
+  )
+  assert unseen.run_one('default', [], 'object_1', args) is None
+  assert os.listdir(tmp_path) == []
