@@ -378,7 +378,7 @@ def depth_edges(
   return grown
 
 
-def test_view_depths(test, data_dir) -> np.ndarray | None:
+def depths_of_test_views(test, data_dir) -> np.ndarray | None:
   """[N, H, W] true depths of the test views, or None where some are missing.
 
   Object scenes carry them in the test split; forward-facing scenes have
@@ -405,7 +405,7 @@ def region_scores(train_dir, step, test, data_dir) -> dict:
   pixels}; surface is every other pixel that hits a surface (background
   pixels are in neither). Empty where the scene has no test-view depths.
   """
-  depths = test_view_depths(test, data_dir)
+  depths = depths_of_test_views(test, data_dir)
   if depths is None:
     return {}
   eval_dir = os.path.join(train_dir, 'eval', f'step_{step}')
@@ -551,10 +551,10 @@ def summarise(results: list[dict]) -> dict:
   out = {}
   for key in METRICS:
     values = np.array([r.get(key, np.nan) for r in results], np.float64)
-    finite = values[np.isfinite(values)]
+    known = values[~np.isnan(values)]
     out[key] = {
-      'mean': float(finite.mean()) if finite.size else np.nan,
-      'std': float(finite.std()) if finite.size else np.nan,
+      'mean': float(known.mean()) if known.size else np.nan,
+      'std': float(known.std()) if known.size else np.nan,
     }
   out['scenes'] = [r['scene'] for r in results]
   return out
