@@ -142,9 +142,18 @@ def unseen_section(report, name):
     'SSIM | floor | own A = 0 | gain | CoC 0-2 | CoC 2-6 | CoC 6-12 |',
     '|---|---|---|---|---|---|---|---|---|---|---|---|',
   ]
+  scene_sets = {tuple(v.get('scenes', ())) for v in report['summary'].values()}
+
+  def label(config, summary):
+    # Configs measured on different scenes say which, so no mean is read
+    # as another's.
+    if len(scene_sets) > 1 and summary.get('scenes'):
+      return f'{config} (mean +/- std over {", ".join(summary["scenes"])})'
+    return f'{config} (mean +/- std)'
+
   for config, summary in report['summary'].items():
     lines.append(
-      f'| {config} (mean +/- std) | {summary["num_params"]["mean"]:,.0f} | '
+      f'| {label(config, summary)} | {summary["num_params"]["mean"]:,.0f} | '
       f'{_pm(summary, "psnr")} | {_pm(summary, "ssim", 3)} | '
       f'{_pm(summary, "defocus_psnr")} | {_pm(summary, "defocus_ssim", 3)} | '
       f'{_pm(summary, "floor_psnr")} | {_pm(summary, "own_a0_psnr")} | '
@@ -168,7 +177,7 @@ def unseen_section(report, name):
     ]
     for config, summary in with_regions.items():
       lines.append(
-        f'| {config} | {_pm(summary, "a0_edge_psnr")} | '
+        f'| {label(config, summary)} | {_pm(summary, "a0_edge_psnr")} | '
         f'{_pm(summary, "a0_surface_psnr")} |'
       )
   lines += [
