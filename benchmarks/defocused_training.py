@@ -256,9 +256,11 @@ def main():
   by_run = {r['run']: r for r in results}
   gaps = {}
   for name in (n for n in by_run if n.startswith('lens_aware')):
-    if 'pinhole' in by_run:
-      gaps[f'{name}_minus_pinhole_db'] = (
-        by_run[name]['psnr'] - by_run['pinhole']['psnr']
+    # Runs without P-training are compared with the pinhole run without it.
+    pinhole = 'pinhole_nop' if name.endswith('_nop') else 'pinhole'
+    if pinhole in by_run:
+      gaps[f'{name}_minus_{pinhole}_db'] = (
+        by_run[name]['psnr'] - by_run[pinhole]['psnr']
       )
     if 'all_in_focus' in by_run:
       gaps[f'all_in_focus_minus_{name}_db'] = (
