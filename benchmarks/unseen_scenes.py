@@ -600,23 +600,24 @@ def plot(report, path):
 
 
 def keep_earlier(report: dict, path: str) -> None:
-  """Carries over an earlier report's configs that this run does not redo.
+  """Carries over an earlier report's history and the configs not redone.
 
-  Only at the same budget and on the same scenes, so the report compares
-  like with like; report['commands'] then lists every command, in order,
+  At the same budget, report['commands'] lists every command, in order,
   and report['notes'] keeps the earlier notes (renamed configs, say), also
-  when this run lists every earlier config again (it reuses their runs).
+  when this run lists every earlier config again or covers other scenes
+  (it reuses runs those commands trained). Configs this run does not list
+  are carried over only when the scenes are the same too, so the report
+  compares like with like.
   """
   if not os.path.isfile(path):
     return
   earlier = utils.load_json(path)
-  if earlier.get('budget_s') != report['budget_s'] or (
-    earlier.get('scenes') != report['scenes']
-  ):
+  if earlier.get('budget_s') != report['budget_s']:
     return
   commands = earlier.get('commands') or [earlier['command']]
+  same_scenes = earlier.get('scenes') == report['scenes']
   for name, runs in earlier.get('runs', {}).items():
-    if name in report['configs'] or not runs:
+    if name in report['configs'] or not runs or not same_scenes:
       continue
     report['runs'][name] = runs
     report['summary'][name] = earlier['summary'][name]
