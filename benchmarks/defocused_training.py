@@ -18,9 +18,10 @@ Three runs of the same config (default: gin_configs/demo_ipe.gin) and seed:
 * ``pinhole``: the same photos trained as pinholes
   (Config.use_image_lens = False), so the blur is baked into the scene;
 * ``lens_aware_nop`` / ``pinhole_nop``: the two without P-training (the
-  sharp kernel alone): the photos' own lenses already give the field wide
-  frustums of many sizes, so the extra blur kernels may only cost
-  sharpness;
+  sharp kernel alone). The photos' own lenses already give the field wide
+  frustums of many sizes, but on object_1's 20 px variant lens-aware
+  training gained only +0.22 dB over pinhole training without P-training,
+  against +2.38 dB with it;
 * ``all_in_focus``: the all-in-focus photos of the same scene
   (data/demo_blender), the ceiling (``all_in_focus_b1024``: at 1024 pixels
   per step, lens_aware_b1024's ceiling);
@@ -90,8 +91,7 @@ RUNS = {
     ['Config.learn_focus = True', 'Config.focus_lr_mult = 30.0'],
   ),
   'pinhole': (True, ['Config.use_image_lens = False']),
-  # Without P-training (the sharp kernel alone): defocused photos through
-  # their own lenses already give wide frustums of many sizes.
+  # Without P-training (the sharp kernel alone).
   'lens_aware_nop': (True, NO_P_TRAINING),
   'pinhole_nop': (True, ['Config.use_image_lens = False'] + NO_P_TRAINING),
   'all_in_focus': (False, []),

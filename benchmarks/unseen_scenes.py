@@ -34,8 +34,9 @@ Reported per scene and as mean +/- std over scenes:
 Separate calibrations of configs whose steps cost the same differ by their
 noise (10-18 % on a shared 2-core machine): --steps_as=CONFIG gives every
 config CONFIG's steps instead (e.g. P-training on against off, whose train
-steps measured 0.065 against 0.066 CPU s in one process), so the comparison
-is at equal steps and equal time.
+steps cost 1.01x wall-clock and 0.97x CPU time in alternating rounds,
+benchmarks/grid_speed.py --interleave), so the comparison is at equal
+steps and equal time.
 
 Finished runs (and calibrations) in --work_dir are reused; a missing scene
 is named and skipped; --reuse_only trains nothing (it rescores and reports
