@@ -535,6 +535,10 @@ def test_browser_focus_control_and_click(app):
   driver, profile = start_chromium()
   try:
     driver.get(f'http://127.0.0.1:{app.port}/')
+    # The page's script adds the canvas after the page loads.
+    wait_for(
+      lambda: driver.find_elements(By.TAG_NAME, 'canvas'), what='the canvas'
+    )
     canvas = driver.find_element(By.TAG_NAME, 'canvas')
     wait_for(lambda: app._camera_client is not None, what='the browser camera')
     wait_for(
