@@ -1,25 +1,15 @@
 """benchmarks/grid_speed.py's interleaved timing: what it reports."""
 
-import importlib.util
-import os
-import sys
 import time
 import types
 
+from bench_util import load_benchmark
 import pytest
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope='module')
 def grid_speed():
-  sys.path.insert(0, os.path.join(REPO, 'benchmarks'))
-  spec = importlib.util.spec_from_file_location(
-    'grid_speed', os.path.join(REPO, 'benchmarks', 'grid_speed.py')
-  )
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module
+  return load_benchmark('grid_speed')
 
 
 def test_configs_are_names_or_overlays_on_the_demo_config(grid_speed):

@@ -1,10 +1,9 @@
 """benchmarks/unseen_scenes.py: what it reuses, and how it splits the error."""
 
-import importlib.util
 import os
-import sys
 import types
 
+from bench_util import load_benchmark
 import imageio.v3 as iio
 import numpy as np
 import pytest
@@ -14,13 +13,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.fixture(scope='module')
 def unseen():
-  sys.path.insert(0, os.path.join(REPO, 'benchmarks'))
-  spec = importlib.util.spec_from_file_location(
-    'unseen_scenes', os.path.join(REPO, 'benchmarks', 'unseen_scenes.py')
-  )
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module
+  return load_benchmark('unseen_scenes')
 
 
 def write(path, text):
