@@ -241,17 +241,34 @@ def load_scene(gin_files, data_dir, train_dir=None):
   return datasets.load_dataset('test', config), datasets.load_defocus(config)
 
 
+def view_depths(test, data_dir, indices) -> np.ndarray | None:
+  """[len(indices), H, W] true depths of test views, None if a file is missing.
+
+  Object scenes carry them in the test split (its scaled units); forward
+  scenes have DATA_DIR/depth/imageNNN.npy (file units) for some frames,
+  named by the view's row in poses_bounds.npy.
+  """
+  if getattr(test, 'depths', None) is not None:
+    return test.depths[np.asarray(indices)]
+  rows = getattr(test, 'poses_bounds_indices', None)
+  if rows is None:
+    return None
+  paths = [
+    os.path.join(data_dir, 'depth', f'image{int(rows[i]):03d}.npy')
+    for i in indices
+  ]
+  if not all(os.path.isfile(p) for p in paths):
+    return None
+  return np.stack([np.load(p) for p in paths])
+
+
 def true_depths(test, defocus, data_dir):
   """[M, H, W] z-depth (file units, NaN: no surface) of each defocus frame."""
+  depths = view_depths(test, data_dir, test_index_of(test, defocus))
+  if depths is None:
+    raise FileNotFoundError(f'{data_dir}: no depth maps of the defocus frames')
   if getattr(test, 'depths', None) is not None:
-    depths = test.depths[defocus.pose_indices] / defocus.scene_scale
-  else:
-    depths = np.stack(
-      [
-        np.load(os.path.join(data_dir, 'depth', f'image{i:03d}.npy'))
-        for i in defocus.pose_indices
-      ]
-    )
+    depths = depths / defocus.scene_scale
   return np.where(depths > 0, depths, np.nan)
 
 
@@ -379,25 +396,6 @@ def depth_edges(
   return grown
 
 
-def depths_of_test_views(test, data_dir) -> np.ndarray | None:
-  """[N, H, W] true depths of the test views, or None where some are missing.
-
-  Object scenes carry them in the test split; forward-facing scenes have
-  DATA_DIR/depth/imageNNN.npy for the frames with defocus truth.
-  """
-  if getattr(test, 'depths', None) is not None:
-    return test.depths
-  rows = getattr(test, 'poses_bounds_indices', None)
-  if rows is None:
-    return None
-  paths = [
-    os.path.join(data_dir, 'depth', f'image{int(r):03d}.npy') for r in rows
-  ]
-  if not all(os.path.isfile(p) for p in paths):
-    return None
-  return np.stack([np.load(p) for p in paths])
-
-
 def region_scores(train_dir, step, test, data_dir) -> dict:
   """A = 0 PSNR over the test views' depth-edge pixels and over the rest.
 
@@ -406,7 +404,7 @@ def region_scores(train_dir, step, test, data_dir) -> dict:
   pixels}; surface is every other pixel that hits a surface (background
   pixels are in neither). Empty where the scene has no test-view depths.
   """
-  depths = depths_of_test_views(test, data_dir)
+  depths = view_depths(test, data_dir, range(len(test.names)))
   if depths is None:
     return {}
   eval_dir = os.path.join(train_dir, 'eval', f'step_{step}')
