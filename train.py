@@ -149,11 +149,15 @@ def main(argv):
   model, state, lr_fn = train_utils.create_train_state(
     init_rng, dataset, config, num_focus
   )
+  # Process 0 alone writes the run's records; the others check against
+  # them when they exist.
   checkpoints.check_compatible(
-    config.train_dir, checkpoints.model_signature(model, num_focus)
+    config.train_dir,
+    checkpoints.model_signature(model, num_focus),
+    write=is_main,
   )
   # The operative config, after every configurable has been built.
-  configs.load_config(save_dir=config.train_dir)
+  configs.load_config(save_dir=config.train_dir if is_main else None)
   num_params = models.num_params(learned_focus.split_params(state.params)[0])
 
   # Parameters and optimiser state live on every device.

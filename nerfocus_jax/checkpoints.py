@@ -89,7 +89,9 @@ def saved_num_focus_images(train_dir: str) -> int:
   return int(saved[FOCUS_IMAGES_KEY])
 
 
-def check_compatible(train_dir: str, signature: dict[str, str]):
+def check_compatible(
+  train_dir: str, signature: dict[str, str], write: bool = True
+):
   """Raises CheckpointError if train_dir was trained with another model.
 
   Writes the signature on the first run.
@@ -97,6 +99,8 @@ def check_compatible(train_dir: str, signature: dict[str, str]):
   Args:
     train_dir: the run directory.
     signature: from model_signature.
+    write: whether to record the signature when none is there yet (False
+      for all but process 0 of a multi-process run).
   """
   path = os.path.join(train_dir, SIGNATURE_FILE)
   if os.path.isfile(path):
@@ -108,7 +112,7 @@ def check_compatible(train_dir: str, signature: dict[str, str]):
           f'{key} is {saved[key]} there but {value} now (use another '
           '--train_dir or the same setting)'
         )
-  else:
+  elif write:
     utils.save_json(path, signature)
 
 

@@ -2,6 +2,7 @@
 
 import json
 import os
+import tempfile
 from typing import Any
 from typing import Union
 
@@ -79,9 +80,22 @@ def load_json(path: str) -> Any:
 
 
 def save_json(path: str, data: Any):
-  """Writes data as indented JSON, atomically (write then rename)."""
-  os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-  tmp = path + '.tmp'
-  with open(tmp, 'w') as f:
-    json.dump(data, f, indent=2)
-  os.replace(tmp, path)
+  """Writes data as indented JSON, atomically (write then rename).
+
+  Each call writes its own temporary file beside path, so writers racing on
+  one path (the processes of a multi-host run, eval.py beside train.py)
+  never rename each other's file away; the last complete write wins.
+  """
+  directory = os.path.dirname(os.path.abspath(path))
+  os.makedirs(directory, exist_ok=True)
+  fd, tmp = tempfile.mkstemp(
+    dir=directory, prefix=f'.{os.path.basename(path)}.', suffix='.tmp'
+  )
+  try:
+    with os.fdopen(fd, 'w') as f:
+      json.dump(data, f, indent=2)
+    os.replace(tmp, path)
+  except BaseException:
+    if os.path.exists(tmp):
+      os.remove(tmp)
+    raise

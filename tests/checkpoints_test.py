@@ -1,12 +1,14 @@
 """Tests for checkpoints.py that need no training run."""
 
 import os
+import threading
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from nerfocus_jax import checkpoints
+from nerfocus_jax import utils
 
 
 def test_restore_params_without_a_checkpoint_names_the_directory(tmp_path):
@@ -129,3 +131,43 @@ def test_another_model_is_a_mismatch_not_damage(tmp_path):
     checkpoints.restore_latest(mgr, _tree(0, width=9), move_aside=True)
   mgr.close()
   assert sorted(os.listdir(ckpt_dir)) == ['1', '2']
+
+
+def test_racing_json_writers_never_rename_each_others_file(tmp_path):
+  """Two processes of one run once both wrote model_signature.json through
+  one shared .tmp name, and the slower rename failed (ENOENT). Writers now
+  each rename their own temporary file: many racing threads all succeed,
+  the file holds one complete write, and no temporary file is left."""
+  path = str(tmp_path / 'record.json')
+  errors = []
+
+  def write(i):
+    try:
+      for _ in range(50):
+        utils.save_json(path, {'writer': i, 'pad': 'x' * 4096})
+    except OSError as e:
+      errors.append(e)
+
+  threads = [threading.Thread(target=write, args=(i,)) for i in range(4)]
+  for t in threads:
+    t.start()
+  for t in threads:
+    t.join()
+  assert not errors
+  assert utils.load_json(path)['writer'] in range(4)
+  assert os.listdir(tmp_path) == ['record.json']
+
+
+def test_only_a_writer_records_the_signature(tmp_path):
+  """check_compatible(write=False) (every process but 0) leaves a fresh
+  directory as it found it, and still catches a mismatch once process 0
+  has written."""
+  signature = {'encoding': 'grid'}
+  checkpoints.check_compatible(str(tmp_path), signature, write=False)
+  assert not os.listdir(tmp_path)
+  checkpoints.check_compatible(str(tmp_path), signature)
+  assert os.listdir(tmp_path) == [checkpoints.SIGNATURE_FILE]
+  with pytest.raises(checkpoints.CheckpointError, match='encoding'):
+    checkpoints.check_compatible(
+      str(tmp_path), {'encoding': 'ipe'}, write=False
+    )
