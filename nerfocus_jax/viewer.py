@@ -15,7 +15,6 @@ files, scaled by the dataset's scene_scale only when rays are made.
 
 from collections.abc import Callable
 import dataclasses
-import json
 import math
 import os
 import threading
@@ -373,11 +372,7 @@ def append_keyframe(path: str, entry: dict) -> int:
       raise ValueError(f'{path}: not a keyframe file (needs "keyframes")')
     frames = data['keyframes']
   frames.append(entry)
-  os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-  tmp = f'{path}.tmp'
-  with open(tmp, 'w') as f:
-    json.dump({'keyframes': frames}, f, indent=1)
-  os.replace(tmp, path)
+  utils.save_json(path, {'keyframes': frames})
   return len(frames)
 
 
