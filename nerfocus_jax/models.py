@@ -111,6 +111,10 @@ class Grid(nn.Module):
     coarse_multisamples: the same for the coarse levels (which only place
       the fine samples), or None for num_multisamples; 1 saves most of
       their cost.
+    multisample_wide_only: multisample only batches that hold a wide cone
+      (a P-training kernel wider than one pixel, or a lens with aperture
+      > 0) and read the sharp ones at the frustum means; a lax.cond picks
+      one branch per batch, so sharp steps cost what grid_means.gin's do.
     scale_mult: each multisample's standard deviation as a fraction of its
       distance from the axis (Zip-NeRF's unscented_scale_mult).
     init_range: the table starts uniform in [-init_range, init_range].
@@ -128,6 +132,7 @@ class Grid(nn.Module):
   box_half_size: float = 2.0
   num_multisamples: int = 6
   coarse_multisamples: Optional[int] = None
+  multisample_wide_only: bool = False
   scale_mult: float = 0.5
   init_range: float = 1e-4
   scene_sized: bool = True
@@ -174,6 +179,7 @@ class Grid(nn.Module):
     gaussians: tuple[jax.Array, jax.Array],
     lens_model: str,
     is_coarse: bool = False,
+    wide: Optional[jax.Array] = None,
   ) -> tuple[jax.Array, jax.Array]:
     """Features of each frustum, and the part of it inside the box.
 
@@ -188,6 +194,8 @@ class Grid(nn.Module):
       gaussians: the frustums' means [..., n, 3] and diagonal covs [..., n, 3].
       lens_model: 'diameter_sum' or 'variance_sum'.
       is_coarse: a coarse level (static; see coarse_multisamples).
+      wide: a scalar bool, whether the batch holds a wide cone (read with
+        multisample_wide_only), or None.
 
     Returns:
       features [..., n, L * F] and inside [..., n] in [0, 1].
@@ -195,11 +203,20 @@ class Grid(nn.Module):
     count = self.num_multisamples
     if is_coarse and self.coarse_multisamples is not None:
       count = self.coarse_multisamples
-    if count == 1:
+    box_center = jnp.asarray(self.box_center, jnp.float32)
+
+    def at_means():
       means, covs = gaussians
-      points = means[..., None, :]
-      scales = grid.gaussian_scale(covs)[..., None]
-    else:
+      return grid.encode(
+        self.table,
+        means[..., None, :],
+        grid.gaussian_scale(covs)[..., None],
+        self.layout,
+        box_center,
+        self.box_half_size,
+      )
+
+    def multisampled():
       points, perp = grid.multisample(
         rng,
         tdist,
@@ -211,15 +228,20 @@ class Grid(nn.Module):
         t_focus,
         lens_model,
       )
-      scales = self.scale_mult * perp
-    return grid.encode(
-      self.table,
-      points,
-      scales,
-      self.layout,
-      jnp.asarray(self.box_center, jnp.float32),
-      self.box_half_size,
-    )
+      return grid.encode(
+        self.table,
+        points,
+        self.scale_mult * perp,
+        self.layout,
+        box_center,
+        self.box_half_size,
+      )
+
+    if count == 1:
+      return at_means()
+    if self.multisample_wide_only and wide is not None:
+      return jax.lax.cond(wide, multisampled, at_means)
+    return multisampled()
 
 
 @gin.configurable
@@ -321,6 +343,9 @@ class Model(nn.Module):
       * radius_scale
       * lens.pixel_radius_scale(rays.focus_dist, self.focal_length)
     )
+    # Whether any cone of the batch is wider than its pixel's (the grid's
+    # multisample_wide_only reads the others at the frustum means).
+    wide = jnp.any(jnp.asarray(radius_scale) > 1) | jnp.any(rays.aperture > 0)
     if self.deg_view > 0:
       view_enc = coord.pos_enc(rays.viewdirs, 0, self.deg_view, True)
     else:
@@ -365,6 +390,7 @@ class Model(nn.Module):
           (means, covs),
           self.lens_model,
           is_coarse,
+          wide,
         )
       elif self.encoding == 'ipe':
         x = coord.integrated_pos_enc(

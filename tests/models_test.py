@@ -266,3 +266,61 @@ def test_grid_that_cannot_fit_is_a_one_line_error(debug_config):
   test = datasets.load_dataset('test', config)
   with pytest.raises(ValueError, match='Grid: grid log2_table_size'):
     train_utils.create_train_state(jax.random.PRNGKey(0), test, config)
+
+
+def test_wide_only_multisampling_reads_sharp_batches_at_the_means(debug_config):
+  """Grid.multisample_wide_only: a batch of sharp cones (kernel 1, A = 0)
+  renders exactly as the means-only grid, and a batch with a wide cone (a
+  blur kernel's radius scale, or any aperture > 0) exactly as the always
+  multisampled one, with the same parameters and key."""
+  bindings = (
+    *_GRID_BINDINGS,
+    'Grid.scene_sized = False',
+    'Grid.max_resolution = 32',
+    'Grid.log2_table_size = 10',
+    'Grid.init_range = 0.5',
+  )
+  test = None
+  renders = {}
+  params = None
+  for name, extra in (
+    ('means', ('Grid.num_multisamples = 1',)),
+    ('always', ('Grid.num_multisamples = 6',)),
+    (
+      'wide_only',
+      ('Grid.num_multisamples = 6', 'Grid.multisample_wide_only = True'),
+    ),
+  ):
+    config = debug_config(*bindings, *extra)
+    test = datasets.load_dataset('test', config)
+    model, state, _ = train_utils.create_train_state(
+      jax.random.PRNGKey(0), test, config
+    )
+    params = state.params if params is None else params
+    rays = jax.tree.map(
+      lambda x: x[0, ::4, ::4].reshape(-1, x.shape[-1]), test.rays
+    )
+    lensed = rays.replace(aperture=jnp.full_like(rays.aperture, 0.2))
+
+    def rgb(r, scale, model=model, params=params):
+      out = model.apply(
+        {'params': params}, jax.random.PRNGKey(3), r, jnp.full((1, 1), scale)
+      )
+      return np.asarray(out[-1]['rgb'])
+
+    renders[name] = {
+      'sharp': rgb(rays, 1.0),
+      'kernel': rgb(rays, 2.0),
+      'lens': rgb(lensed, 1.0),
+    }
+  # The means and the multisamples differ, so the equalities below choose.
+  assert (
+    np.abs(renders['means']['lens'] - renders['always']['lens']).max() > 1e-3
+  )
+  np.testing.assert_array_equal(
+    renders['wide_only']['sharp'], renders['means']['sharp']
+  )
+  for batch in ('kernel', 'lens'):
+    np.testing.assert_allclose(
+      renders['wide_only'][batch], renders['always'][batch], atol=1e-6
+    )
