@@ -87,6 +87,8 @@ CONFIGS = {
   'mipnerf': ['gin_configs/baselines/mipnerf.gin'],
   'grid': ['gin_configs/fields/grid.gin'],
   'grid_means': ['gin_configs/fields/grid_means.gin'],
+  # Multisampled only where a cone is wide (Grid.multisample_wide_only).
+  'grid_wide': ['gin_configs/fields/grid_wide.gin'],
 }
 SCENES = ('object_1', 'object_2', 'forward_3', 'forward_4')
 # Their difference (800 steps, ~20 s) must dwarf the noise in start-up and
