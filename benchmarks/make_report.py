@@ -68,9 +68,9 @@ def grid_speed_section(report):
   return lines + ['']
 
 
-def grid_speed_interleaved_section(report):
+def grid_speed_interleaved_section(report, name):
   """Train steps of several configs timed in alternating rounds."""
-  lines = ['## Train steps timed side by side (grid_speed --interleave)', '']
+  lines = [f'## Train steps timed side by side ({name})', '']
   lines += _header(report)
   first = report['results'][0]['config']
   lines += [
@@ -522,9 +522,10 @@ def main():
   report = _load('grid_speed')
   if report:
     lines += grid_speed_section(report)
-  report = _load('grid_speed_interleaved')
-  if report:
-    lines += grid_speed_interleaved_section(report)
+  for name in sorted(os.listdir(common.RESULTS)):
+    if name.startswith('grid_speed_interleaved') and name.endswith('.json'):
+      stem = name[: -len('.json')]
+      lines += grid_speed_interleaved_section(_load(stem), stem)
   for name in sorted(os.listdir(common.RESULTS)):
     if name.startswith('speed_accuracy') and name.endswith('.json'):
       stem = name[: -len('.json')]
