@@ -35,7 +35,8 @@ Three runs of the same config (default: gin_configs/demo_ipe.gin) and seed:
 --data_dir picks another defocused scene, made by tools/make_scene.py
 --train_lens random --eval_from DIR (a variant of the demo, or of a
 validation scene: it shares DIR's test views, and all_in_focus trains on
-DIR); --base_gin picks the config (gin_configs/demo.gin: the grid field);
+DIR); --base_gin picks the config (gin_configs/demo.gin: the grid field;
+A.gin+B.gin for several files, in order);
 --name names its results.
 
 Each is evaluated on the same all-in-focus test views at A = 0 and on the
@@ -217,7 +218,7 @@ def main():
     metrics = common.finished_eval(train_dir, args.steps)
     if metrics is None:
       common.train(
-        [args.base_gin],
+        args.base_gin.split('+'),
         bindings,
         run_data,
         train_dir,
@@ -225,7 +226,7 @@ def main():
         resume=True,
       )
       metrics = common.run_eval(
-        [args.base_gin], bindings, data_dir, train_dir, defocus=True
+        args.base_gin.split('+'), bindings, data_dir, train_dir, defocus=True
       )
     timing = utils.load_json(os.path.join(train_dir, 'timing.json'))
     with open(os.path.join(args.work_dir, name + '.log')) as f:

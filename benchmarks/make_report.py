@@ -324,7 +324,12 @@ def defocused_training_section(report, stem):
   if stem != 'defocused_training':
     of = '' if eval_from == 'data/demo_blender' else f'{eval_from}, '
     title += f' ({of}{scene["max_train_coc_px"]:g} px variant)'
+    if of and not stem.endswith('_coc20'):
+      # Several reports of one scene: name the file.
+      title = title[:-1] + f'; {stem})'
   lines = [title, ''] + _header(report)
+  for note in report.get('notes', []):
+    lines += [f'Note: {note}', '']
   data_dir = scene.get('data_dir', 'data/demo_blender_defocused')
   if not data_dir.startswith('data/'):
     command = scene.get('make_command') or (
