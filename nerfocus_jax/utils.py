@@ -2,9 +2,9 @@
 
 import json
 import os
-import tempfile
 from typing import Any
 from typing import Union
+import uuid
 
 import flax
 import jax
@@ -86,13 +86,12 @@ def save_json(path: str, data: Any):
   one path (the processes of a multi-host run, eval.py beside train.py)
   never rename each other's file away; the last complete write wins.
   """
-  directory = os.path.dirname(os.path.abspath(path))
-  os.makedirs(directory, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(
-    dir=directory, prefix=f'.{os.path.basename(path)}.', suffix='.tmp'
-  )
+  os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+  # A unique name, created with the umask's permissions (tempfile.mkstemp
+  # would make every record owner-only).
+  tmp = f'{path}.{uuid.uuid4().hex}.tmp'
   try:
-    with os.fdopen(fd, 'w') as f:
+    with open(tmp, 'x') as f:
       json.dump(data, f, indent=2)
     os.replace(tmp, path)
   except BaseException:

@@ -156,6 +156,10 @@ def test_racing_json_writers_never_rename_each_others_file(tmp_path):
   assert not errors
   assert utils.load_json(path)['writer'] in range(4)
   assert os.listdir(tmp_path) == ['record.json']
+  # Readable as any file the user writes (the umask's permissions).
+  umask = os.umask(0)
+  os.umask(umask)
+  assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask
 
 
 def test_only_a_writer_records_the_signature(tmp_path):
