@@ -202,6 +202,7 @@ def main():
     plot(report['results'], args.work_dir, png_path, data_dir, source)
     return
   os.makedirs(args.work_dir, exist_ok=True)
+  base_gins = args.base_gin.split('+')
   results = []
   for name in args.runs.split(','):
     defocused, extra = RUNS[name]
@@ -218,7 +219,7 @@ def main():
     metrics = common.finished_eval(train_dir, args.steps)
     if metrics is None:
       common.train(
-        args.base_gin.split('+'),
+        base_gins,
         bindings,
         run_data,
         train_dir,
@@ -226,7 +227,7 @@ def main():
         resume=True,
       )
       metrics = common.run_eval(
-        args.base_gin.split('+'), bindings, data_dir, train_dir, defocus=True
+        base_gins, bindings, data_dir, train_dir, defocus=True
       )
     timing = utils.load_json(os.path.join(train_dir, 'timing.json'))
     with open(os.path.join(args.work_dir, name + '.log')) as f:

@@ -205,16 +205,14 @@ class Grid(nn.Module):
       count = self.coarse_multisamples
     box_center = jnp.asarray(self.box_center, jnp.float32)
 
+    def read(points, scales):
+      return grid.encode(
+        self.table, points, scales, self.layout, box_center, self.box_half_size
+      )
+
     def at_means():
       means, covs = gaussians
-      return grid.encode(
-        self.table,
-        means[..., None, :],
-        grid.gaussian_scale(covs)[..., None],
-        self.layout,
-        box_center,
-        self.box_half_size,
-      )
+      return read(means[..., None, :], grid.gaussian_scale(covs)[..., None])
 
     def multisampled():
       points, perp = grid.multisample(
@@ -228,14 +226,7 @@ class Grid(nn.Module):
         t_focus,
         lens_model,
       )
-      return grid.encode(
-        self.table,
-        points,
-        self.scale_mult * perp,
-        self.layout,
-        box_center,
-        self.box_half_size,
-      )
+      return read(points, self.scale_mult * perp)
 
     if count == 1:
       return at_means()
@@ -343,9 +334,11 @@ class Model(nn.Module):
       * radius_scale
       * lens.pixel_radius_scale(rays.focus_dist, self.focal_length)
     )
-    # Whether any cone of the batch is wider than its pixel's (the grid's
-    # multisample_wide_only reads the others at the frustum means).
-    wide = jnp.any(jnp.asarray(radius_scale) > 1) | jnp.any(rays.aperture > 0)
+    wide = None
+    if self.grid is not None and self.grid.multisample_wide_only:
+      # Whether any cone of the batch is wider than its pixel's (the others
+      # are read at the frustum means).
+      wide = jnp.any(jnp.asarray(radius_scale) > 1) | jnp.any(rays.aperture > 0)
     if self.deg_view > 0:
       view_enc = coord.pos_enc(rays.viewdirs, 0, self.deg_view, True)
     else:
