@@ -36,7 +36,8 @@ noise (10-18 % on a shared 2-core machine): --steps_as=CONFIG gives every
 config CONFIG's steps instead (e.g. P-training on against off, whose train
 steps cost 1.01x wall-clock and 0.97x CPU time in alternating rounds,
 benchmarks/grid_speed.py --interleave), so the comparison is at equal
-steps and equal time.
+steps and equal time. --steps_frac trains a fraction of those steps (a
+no-P-training partner at P-training's share of sharp steps, say).
 
 Finished runs (and calibrations) in --work_dir are reused; a missing scene
 is named and skipped; --reuse_only trains nothing (it rescores and reports
@@ -89,6 +90,9 @@ CONFIGS = {
   'grid_means': ['gin_configs/fields/grid_means.gin'],
   # Multisampled only where a cone is wide (Grid.multisample_wide_only).
   'grid_wide': ['gin_configs/fields/grid_wide.gin'],
+  # Read at the means, downweighted by the cross-section alone
+  # (Grid.means_scale = 'cross_section').
+  'grid_cross': ['gin_configs/fields/grid_means_cross.gin'],
 }
 SCENES = ('object_1', 'object_2', 'forward_3', 'forward_4')
 # Their difference (800 steps, ~20 s) must dwarf the noise in start-up and
@@ -467,7 +471,8 @@ def run_one(name, overlays, scene, args) -> dict | None:
   fingerprint = check_run_config(train_dir, name, gin_files)
   if os.path.isfile(result_path):
     result = utils.load_json(result_path)
-    if result.get('budget_s') == args.budget_s:
+    same = result.get('steps_frac', 1.0) == args.steps_frac
+    if result.get('budget_s') == args.budget_s and same:
       if 'a0_edge_psnr' not in result:
         test, _ = load_scene(gin_files, data_dir)
         result.update(region_scores(train_dir, result['steps'], test, data_dir))
@@ -484,7 +489,8 @@ def run_one(name, overlays, scene, args) -> dict | None:
   per_step = calibrate(
     cal_files, data_dir, args.work_dir, f'{cal_name}_{layout}'
   )
-  steps = max(100, int(args.budget_s / per_step) // 100 * 100)
+  steps = int(args.budget_s * args.steps_frac / per_step) // 100 * 100
+  steps = max(100, steps)
   bindings = [f'Config.max_steps = {steps}', 'Config.eval_every = 0']
   curve_path = os.path.join(train_dir, 'curve.json')
   curve = utils.load_json(curve_path) if os.path.isfile(curve_path) else []
@@ -530,6 +536,7 @@ def run_one(name, overlays, scene, args) -> dict | None:
     'budget_s': args.budget_s,
     'seconds_per_step_calibrated': per_step,
     'calibrated_as': cal_name,
+    'steps_frac': args.steps_frac,
     'steps': steps,
     'train_seconds': curve[-1]['train_seconds'],
     'wall_loop_seconds': common.loop_seconds(train_dir),
@@ -656,7 +663,20 @@ def main():
       'so separate calibrations add only their noise.'
     ),
   )
+  parser.add_argument(
+    '--steps_frac',
+    type=float,
+    default=1.0,
+    help=(
+      'Train this fraction of the calibrated steps: with --steps_as, a '
+      "no-P-training partner given only P-training's sharp steps (0.7 for "
+      "demo.gin's kernel probabilities) splits P-training's price at A = 0 "
+      'into the sharp steps it gives up and the rest.'
+    ),
+  )
   args = parser.parse_args()
+  if not 0 < args.steps_frac <= 1:
+    parser.error(f'--steps_frac must be in (0, 1], got {args.steps_frac}')
   os.chdir(common.REPO)  # gin includes are relative to the repository.
   config_files = parse_configs(args.configs)
   scenes, missing = [], []

@@ -39,6 +39,10 @@ from nerfocus_jax import render
 HASH_PRIMES = (1, 2654435761, 805459861)
 # Zip-NeRF's multisample count; 1 reads the frustum's mean only.
 MULTISAMPLE_COUNTS = (1, 6)
+# How a frustum read at its mean only is downweighted: by the RMS standard
+# deviation of its Gaussian over the three axes (gaussian_scale), or by its
+# cross-section's alone (cross_section_scale).
+MEANS_SCALES = ('rms', 'cross_section')
 # Indices are int32: a table of more entries cannot be addressed.
 MAX_ENTRIES = 2**31 - 1
 
@@ -477,6 +481,38 @@ def gaussian_scale(covs: jax.Array) -> jax.Array:
     [...] sqrt of the mean variance (the RMS over the axes).
   """
   return jnp.sqrt(jnp.maximum(jnp.mean(covs, axis=-1), _TINY))
+
+
+def cross_section_scale(
+  tdist: jax.Array,
+  p0: jax.Array,
+  p1: jax.Array,
+  coc_slope: jax.Array,
+  t_focus: jax.Array,
+  lens_model: str = 'diameter_sum',
+) -> jax.Array:
+  """Per-axis standard deviation of each frustum's cross-section.
+
+  The square root of render.composite_frustum_moments' lateral variance
+  (about r / 2 for a composite radius r): the frustum's spread across the
+  ray alone, the length along it left out, as Zip-NeRF's multisamples are
+  downweighted by their distance from the axis only.
+
+  Args:
+    tdist: [..., n + 1] interval endpoints.
+    p0: [..., 1] pixel term constant part.
+    p1: [..., 1] pixel term slope.
+    coc_slope: [..., 1] defocus radius slope.
+    t_focus: [..., 1] ray parameter of the focal plane.
+    lens_model: 'diameter_sum' or 'variance_sum'.
+
+  Returns:
+    [..., n] standard deviations (world units, or NDC units for NDC rays).
+  """
+  _, _, r_var = render.composite_frustum_moments(
+    tdist[..., :-1], tdist[..., 1:], p0, p1, coc_slope, t_focus, lens_model
+  )
+  return jnp.sqrt(jnp.maximum(r_var, _TINY))
 
 
 def encode(

@@ -111,6 +111,10 @@ class Grid(nn.Module):
     coarse_multisamples: the same for the coarse levels (which only place
       the fine samples), or None for num_multisamples; 1 saves most of
       their cost.
+    means_scale: how a read at the frustum means is downweighted: 'rms'
+      (the Gaussian's RMS standard deviation over the three axes, its
+      length along the ray included) or 'cross_section' (the standard
+      deviation across the ray alone, grid.cross_section_scale).
     multisample_wide_only: multisample only batches that hold a wide cone
       (a P-training kernel wider than one pixel, or a lens with aperture
       > 0) and read the sharp ones at the frustum means; a lax.cond picks
@@ -132,6 +136,7 @@ class Grid(nn.Module):
   box_half_size: float = 2.0
   num_multisamples: int = 6
   coarse_multisamples: Optional[int] = None
+  means_scale: str = 'rms'
   multisample_wide_only: bool = False
   scale_mult: float = 0.5
   init_range: float = 1e-4
@@ -145,6 +150,11 @@ class Grid(nn.Module):
         raise ValueError(
           f'Grid.{name} must be one of {grid.MULTISAMPLE_COUNTS}, got {value}'
         )
+    if self.means_scale not in grid.MEANS_SCALES:
+      raise ValueError(
+        f'Grid.means_scale must be one of {grid.MEANS_SCALES}, '
+        f'got {self.means_scale!r}'
+      )
     if not self.box_half_size > 0:
       raise ValueError(
         f'Grid.box_half_size must be > 0, got {self.box_half_size}'
@@ -212,7 +222,13 @@ class Grid(nn.Module):
 
     def at_means():
       means, covs = gaussians
-      return read(means[..., None, :], grid.gaussian_scale(covs)[..., None])
+      if self.means_scale == 'cross_section':
+        scales = grid.cross_section_scale(
+          tdist, p0, p1, coc_slope, t_focus, lens_model
+        )
+      else:
+        scales = grid.gaussian_scale(covs)
+      return read(means[..., None, :], scales[..., None])
 
     def multisampled():
       points, perp = grid.multisample(

@@ -421,6 +421,69 @@ def test_gaussian_scale_finite(var):
   assert np.isfinite(s) and np.all(np.isfinite(g))
 
 
+def _cross_section_reference(t0, t1, p0, p1, slope, t_focus, n=200001):
+  """float64 per-axis lateral std of a diameter_sum composite frustum by a
+  fine quadrature: sqrt(int r^4 / (4 int r^2)) over [t0, t1]."""
+  t = np.linspace(t0, t1, n, dtype=np.float64)
+  r = p0 + p1 * t + slope * np.abs(t - t_focus)
+  return np.sqrt(np.trapezoid(r**4, t) / (4 * np.trapezoid(r**2, t)))
+
+
+@pytest.mark.parametrize(
+  't0,t1,radius,aperture,focus',
+  [
+    (2.0, 2.5, 1e-3, 0.0, 3.0),  # A = 0
+    (1000.0, 1000.01, 1e-3, 0.0, 3.0),  # a thin frustum far away
+    (2.9, 3.1, 1e-3, 0.5, 3.0),  # the focal plane inside the frustum
+    (2.0, 4.0, 1e-3, 1e4, 3.0),  # a very large aperture
+    (2.0, 2.1, 1e-3, 0.5, 0.01),  # focus near the camera
+  ],
+)
+def test_cross_section_scale_matches_a_fine_quadrature(
+  t0, t1, radius, aperture, focus
+):
+  p0, p1 = grid.pixel_terms(jnp.asarray([[radius]]), 'cone')
+  slope = aperture / (2 * focus)
+  s = grid.cross_section_scale(
+    jnp.asarray([[t0, t1]], jnp.float32),
+    p0,
+    p1,
+    jnp.asarray([[slope]], jnp.float32),
+    jnp.asarray([[focus]], jnp.float32),
+  )
+  want = _cross_section_reference(t0, t1, 0.0, radius, slope, focus)
+  np.testing.assert_allclose(float(s[0, 0]), want, rtol=2e-3)
+
+
+def test_cross_section_scale_leaves_out_the_length_along_the_ray():
+  """A long, thin frustum: the RMS over the axes is ruled by its length,
+  the cross-section's scale is sqrt(int r^4 / (4 int r^2)), about r / 2."""
+  tdist, o, d, p0, p1, slope, t_focus = _one_ray(1e-3)
+  tdist = jnp.asarray([[2.0, 2.5]])
+  cross = float(grid.cross_section_scale(tdist, p0, p1, slope, t_focus)[0, 0])
+  _, covs = render.cast_rays(tdist, o, d, p1, slope, t_focus)
+  rms = float(grid.gaussian_scale(covs)[0, 0])
+  # r = 1e-3 t on [2, 2.5]: int t^4 = (2.5^5 - 2^5) / 5, int t^2 likewise.
+  want = 1e-3 * np.sqrt((2.5**5 - 32) / 5 / (4 * (2.5**3 - 8) / 3))
+  np.testing.assert_allclose(cross, want, rtol=1e-4)
+  assert rms > 50 * cross
+
+
+@pytest.mark.parametrize(
+  'radius,aperture', [(0.0, 0.0), (1e-3, 0.0), (1e-3, 0.3), (10.0, 1e6)]
+)
+def test_cross_section_scale_finite_gradients(radius, aperture):
+  tdist, _, _, p0, p1, slope, t_focus = _one_ray(radius, aperture, focus=3.0)
+  tdist = jnp.asarray([[2.0, 2.5, 3.0, 3.5]])
+
+  def total(tdist, p1, slope):
+    return jnp.sum(grid.cross_section_scale(tdist, p0, p1, slope, t_focus))
+
+  grads = jax.grad(total, argnums=(0, 1, 2))(tdist, p1, slope)
+  for g in grads:
+    assert np.all(np.isfinite(np.asarray(g)))
+
+
 def test_points_outside_the_box_are_flagged():
   layout = grid.make_layout(2, 10, 2, 4, 8)
   table = jnp.ones((layout.num_entries, 2))

@@ -13,6 +13,7 @@ import pytest
 from nerfocus_jax import checkpoints
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
+from nerfocus_jax import grid
 from nerfocus_jax import models
 from nerfocus_jax import train_utils
 from nerfocus_jax import utils
@@ -324,3 +325,38 @@ def test_wide_only_multisampling_reads_sharp_batches_at_the_means(debug_config):
     np.testing.assert_allclose(
       renders['wide_only'][batch], renders['always'][batch], atol=1e-6
     )
+
+
+def test_means_scale_selects_the_downweighting(debug_config):
+  """Grid.means_scale = 'cross_section' reads the means with less
+  downweighting than 'rms' (whose scale includes the frustum's length), so
+  the fine levels carry more of a sharp render; a bad name is an error."""
+  bindings = (
+    *_GRID_BINDINGS,
+    'Grid.scene_sized = False',
+    'Grid.max_resolution = 32',
+    'Grid.log2_table_size = 10',
+    'Grid.init_range = 0.5',
+    'Grid.num_multisamples = 1',
+  )
+  renders = {}
+  params = None
+  for name in grid.MEANS_SCALES:
+    config = debug_config(*bindings, f"Grid.means_scale = '{name}'")
+    test = datasets.load_dataset('test', config)
+    model, state, _ = train_utils.create_train_state(
+      jax.random.PRNGKey(0), test, config
+    )
+    params = state.params if params is None else params
+    rays = jax.tree.map(
+      lambda x: x[0, ::4, ::4].reshape(-1, x.shape[-1]), test.rays
+    )
+    out = model.apply(
+      {'params': params}, jax.random.PRNGKey(3), rays, jnp.ones((1, 1))
+    )
+    renders[name] = np.asarray(out[-1]['rgb'])
+  assert np.abs(renders['rms'] - renders['cross_section']).max() > 1e-3
+  config = debug_config(*bindings, "Grid.means_scale = 'diagonal'")
+  test = datasets.load_dataset('test', config)
+  with pytest.raises(ValueError, match='Grid.means_scale must be one of'):
+    train_utils.create_train_state(jax.random.PRNGKey(0), test, config)
