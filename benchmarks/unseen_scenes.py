@@ -458,6 +458,17 @@ def check_run_config(train_dir: str, name: str, gin_files: list[str]) -> str:
   return fingerprint
 
 
+def reusable(result: dict, args) -> bool:
+  """Whether a finished run's result stands for this invocation's run.
+
+  It must be of the same budget; to be trained on (not with --reuse_only,
+  which reports what is there), of the same --steps_frac too.
+  """
+  if result.get('budget_s') != args.budget_s:
+    return False
+  return args.reuse_only or result.get('steps_frac', 1.0) == args.steps_frac
+
+
 def run_one(name, overlays, scene, args) -> dict | None:
   """Trains, evaluates and scores one config on one scene."""
   data_dir = os.path.join(args.data_root, scene)
@@ -471,8 +482,7 @@ def run_one(name, overlays, scene, args) -> dict | None:
   fingerprint = check_run_config(train_dir, name, gin_files)
   if os.path.isfile(result_path):
     result = utils.load_json(result_path)
-    same = result.get('steps_frac', 1.0) == args.steps_frac
-    if result.get('budget_s') == args.budget_s and same:
+    if reusable(result, args):
       if 'a0_edge_psnr' not in result:
         test, _ = load_scene(gin_files, data_dir)
         result.update(region_scores(train_dir, result['steps'], test, data_dir))

@@ -132,24 +132,18 @@ def test_reuse_only_skips_a_missing_run_and_creates_nothing(unseen, tmp_path):
   assert os.listdir(tmp_path) == []
 
 
-def test_a_finished_run_is_reused_only_at_its_own_steps_frac(unseen, tmp_path):
-  train_dir = tmp_path / 'default_object_1'
-  train_dir.mkdir()
-  finished = {'budget_s': 300.0, 'steps': 2300, 'a0_edge_psnr': 30.0}
-  unseen.utils.save_json(
-    str(train_dir / 'unseen_result.json'), {**finished, 'steps_frac': 0.7}
-  )
-
-  def run(steps_frac):
-    args = types.SimpleNamespace(
-      data_root=os.path.join(REPO, 'data', 'validation'),
-      work_dir=str(tmp_path),
-      budget_s=300.0,
-      reuse_only=True,
-      steps_as=None,
-      steps_frac=steps_frac,
+def test_a_finished_run_is_trained_on_only_at_its_own_steps_frac(unseen):
+  def args(steps_frac, reuse_only=False, budget_s=300.0):
+    return types.SimpleNamespace(
+      budget_s=budget_s, steps_frac=steps_frac, reuse_only=reuse_only
     )
-    return unseen.run_one('default', [], 'object_1', args)
 
-  assert run(0.7)['steps'] == 2300
-  assert run(1.0) is None
+  old = {'budget_s': 300.0, 'steps': 3300}  # before --steps_frac: 1
+  partner = {'budget_s': 300.0, 'steps': 2300, 'steps_frac': 0.7}
+  assert unseen.reusable(old, args(1.0))
+  assert not unseen.reusable(old, args(0.7))
+  assert unseen.reusable(partner, args(0.7))
+  assert not unseen.reusable(partner, args(1.0))
+  # --reuse_only reports whatever finished at the budget, steps and all.
+  assert unseen.reusable(partner, args(1.0, reuse_only=True))
+  assert not unseen.reusable(partner, args(0.7, True, budget_s=900.0))
