@@ -121,17 +121,44 @@ def _pm(summary, key, digits=2):
   return f'{v["mean"]:.{digits}f} +/- {v["std"]:.{digits}f}'
 
 
+def _borrowed_steps(report) -> list[str]:
+  """Each config that did not train its own calibrated steps.
+
+  As 'CONFIG: the steps of OTHER [x F]' (--steps_as, --steps_frac); runs
+  recorded before those flags trained their own.
+  """
+  out = []
+  for config, runs in report['runs'].items():
+    sources = {r.get('calibrated_as', config) for r in runs}
+    fracs = {r.get('steps_frac', 1.0) for r in runs}
+    if sources == {config} and fracs == {1.0}:
+      continue
+    text = f'{config}: the steps of {", ".join(sorted(sources))}'
+    if fracs != {1.0}:
+      text += ' x ' + ', '.join(f'{f:g}' for f in sorted(fracs))
+    out.append(text)
+  return out
+
+
 def unseen_section(report, name):
   """The validation set of unseen scenes: per scene and mean +/- std."""
   lines = [f'## Unseen scenes: the validation set ({name})', '']
   lines += _header(report)
-  lines += [
-    f'Every config trained for the same budget of {report["budget_s"]:.0f} s '
-    'of training time per scene (train.py CPU seconds / cores; steps from a '
-    'calibration of its seconds per step, "train s" is what it used); '
-    'scenes: ' + ', '.join(report['scenes']) + '.',
-    '',
-  ]
+  borrowed = _borrowed_steps(report)
+  if borrowed:
+    budget = (
+      'Every config trained the steps its own calibration gives for '
+      f'{report["budget_s"]:.0f} s of training per scene, except '
+      f'{"; ".join(borrowed)} ("train s" is the time each used); '
+    )
+  else:
+    budget = (
+      f'Every config trained for the same budget of {report["budget_s"]:.0f} '
+      's of training time per scene (train.py CPU seconds / cores; steps '
+      'from a calibration of its seconds per step, "train s" is what it '
+      'used); '
+    )
+  lines += [budget + 'scenes: ' + ', '.join(report['scenes']) + '.', '']
   if report.get('missing_scenes'):
     lines += ['Missing scenes: ' + ', '.join(report['missing_scenes']), '']
   for note in report.get('notes', []):

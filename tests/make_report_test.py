@@ -61,3 +61,15 @@ def test_a_defocused_report_shows_its_notes_and_gaps(make_report):
   assert 'Note: trained from a copy of these gin files' in lines
   assert '- lens_aware - pinhole (A = 0): +3.50 dB' in lines
   assert any('gin_configs/fields/grid.gin' in line for line in lines)
+
+
+def test_an_unseen_report_says_whose_steps_a_config_trained(make_report):
+  own = {'calibrated_as': 'a', 'steps_frac': 1.0}
+  legacy = {}  # recorded before --steps_as / --steps_frac: its own steps
+  assert (
+    make_report._borrowed_steps({'runs': {'a': [own], 'b': [legacy]}}) == []
+  )
+  borrowed = {'calibrated_as': 'a', 'steps_frac': 0.7}
+  assert make_report._borrowed_steps(
+    {'runs': {'a': [own], 'c': [borrowed], 'd': [{'calibrated_as': 'a'}]}}
+  ) == ['c: the steps of a x 0.7', 'd: the steps of a']
