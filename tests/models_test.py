@@ -269,30 +269,33 @@ def test_grid_that_cannot_fit_is_a_one_line_error(debug_config):
     train_utils.create_train_state(jax.random.PRNGKey(0), test, config)
 
 
-def test_wide_only_multisampling_reads_sharp_batches_at_the_means(debug_config):
-  """Grid.multisample_wide_only: a batch of sharp cones (kernel 1, A = 0)
-  renders exactly as the means-only grid, and a batch with a wide cone (a
-  blur kernel's radius scale, or any aperture > 0) exactly as the always
-  multisampled one, with the same parameters and key."""
-  bindings = (
-    *_GRID_BINDINGS,
-    'Grid.scene_sized = False',
-    'Grid.max_resolution = 32',
-    'Grid.log2_table_size = 10',
-    'Grid.init_range = 0.5',
-  )
-  test = None
+# A small, unsized grid whose table starts far from zero, so that its
+# readings differ visibly between the variants compared below.
+_SMALL_GRID_BINDINGS = (
+  *_GRID_BINDINGS,
+  'Grid.scene_sized = False',
+  'Grid.max_resolution = 32',
+  'Grid.log2_table_size = 10',
+  'Grid.init_range = 0.5',
+)
+
+
+def _variant_renders(debug_config, variants, aperture=0.2):
+  """Renders of grid variants that share the first variant's parameters.
+
+  Args:
+    debug_config: the fixture.
+    variants: {name: extra gin bindings}.
+    aperture: the aperture of the 'lens' batch.
+
+  Returns:
+    {name: {'sharp', 'kernel', 'lens': [N, 3] rgb}}: a sharp batch, the
+    same rays with a blur kernel's radius scale of 2, and with an aperture.
+  """
   renders = {}
   params = None
-  for name, extra in (
-    ('means', ('Grid.num_multisamples = 1',)),
-    ('always', ('Grid.num_multisamples = 6',)),
-    (
-      'wide_only',
-      ('Grid.num_multisamples = 6', 'Grid.multisample_wide_only = True'),
-    ),
-  ):
-    config = debug_config(*bindings, *extra)
+  for name, extra in variants.items():
+    config = debug_config(*_SMALL_GRID_BINDINGS, *extra)
     test = datasets.load_dataset('test', config)
     model, state, _ = train_utils.create_train_state(
       jax.random.PRNGKey(0), test, config
@@ -301,7 +304,7 @@ def test_wide_only_multisampling_reads_sharp_batches_at_the_means(debug_config):
     rays = jax.tree.map(
       lambda x: x[0, ::4, ::4].reshape(-1, x.shape[-1]), test.rays
     )
-    lensed = rays.replace(aperture=jnp.full_like(rays.aperture, 0.2))
+    lensed = rays.replace(aperture=jnp.full_like(rays.aperture, aperture))
 
     def rgb(r, scale, model=model, params=params):
       out = model.apply(
@@ -314,6 +317,25 @@ def test_wide_only_multisampling_reads_sharp_batches_at_the_means(debug_config):
       'kernel': rgb(rays, 2.0),
       'lens': rgb(lensed, 1.0),
     }
+  return renders
+
+
+def test_wide_only_multisampling_reads_sharp_batches_at_the_means(debug_config):
+  """Grid.multisample_wide_only: a batch of sharp cones (kernel 1, A = 0)
+  renders exactly as the means-only grid, and a batch with a wide cone (a
+  blur kernel's radius scale, or any aperture > 0) exactly as the always
+  multisampled one, with the same parameters and key."""
+  renders = _variant_renders(
+    debug_config,
+    {
+      'means': ('Grid.num_multisamples = 1',),
+      'always': ('Grid.num_multisamples = 6',),
+      'wide_only': (
+        'Grid.num_multisamples = 6',
+        'Grid.multisample_wide_only = True',
+      ),
+    },
+  )
   # The means and the multisamples differ, so the equalities below choose.
   assert (
     np.abs(renders['means']['lens'] - renders['always']['lens']).max() > 1e-3
@@ -331,32 +353,21 @@ def test_means_scale_selects_the_downweighting(debug_config):
   """Grid.means_scale = 'cross_section' reads the means with less
   downweighting than 'rms' (whose scale includes the frustum's length), so
   the fine levels carry more of a sharp render; a bad name is an error."""
-  bindings = (
-    *_GRID_BINDINGS,
-    'Grid.scene_sized = False',
-    'Grid.max_resolution = 32',
-    'Grid.log2_table_size = 10',
-    'Grid.init_range = 0.5',
-    'Grid.num_multisamples = 1',
+  means = 'Grid.num_multisamples = 1'
+  renders = _variant_renders(
+    debug_config,
+    {
+      name: (means, f"Grid.means_scale = '{name}'")
+      for name in grid.MEANS_SCALES
+    },
   )
-  renders = {}
-  params = None
-  for name in grid.MEANS_SCALES:
-    config = debug_config(*bindings, f"Grid.means_scale = '{name}'")
-    test = datasets.load_dataset('test', config)
-    model, state, _ = train_utils.create_train_state(
-      jax.random.PRNGKey(0), test, config
-    )
-    params = state.params if params is None else params
-    rays = jax.tree.map(
-      lambda x: x[0, ::4, ::4].reshape(-1, x.shape[-1]), test.rays
-    )
-    out = model.apply(
-      {'params': params}, jax.random.PRNGKey(3), rays, jnp.ones((1, 1))
-    )
-    renders[name] = np.asarray(out[-1]['rgb'])
-  assert np.abs(renders['rms'] - renders['cross_section']).max() > 1e-3
-  config = debug_config(*bindings, "Grid.means_scale = 'diagonal'")
+  assert (
+    np.abs(renders['rms']['sharp'] - renders['cross_section']['sharp']).max()
+    > 1e-3
+  )
+  config = debug_config(
+    *_SMALL_GRID_BINDINGS, means, "Grid.means_scale = 'diagonal'"
+  )
   test = datasets.load_dataset('test', config)
   with pytest.raises(ValueError, match='Grid.means_scale must be one of'):
     train_utils.create_train_state(jax.random.PRNGKey(0), test, config)
