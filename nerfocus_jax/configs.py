@@ -120,14 +120,70 @@ class Config:
     validate_config(self)
 
 
+# The Config fields that count something and must be >= 1.
+_POSITIVE_INT_FIELDS = (
+  'batch_size',
+  'max_steps',
+  'checkpoint_every',
+  'print_every',
+  'render_chunk_size',
+  'max_nonfinite_steps',
+  'keep_checkpoints',
+  'train_subapertures',
+  'render_subapertures',
+)
+
+
 def validate_config(config: Config):
-  """Raises ConfigError naming the first invalid setting."""
+  """Raises ConfigError naming the first invalid setting.
+
+  The checks run in a fixed order, so a config with several invalid
+  settings always names the same one.
+  """
   loaders = ('blender', 'llff', 'transforms', 'colmap')
   if config.dataset_loader not in loaders:
     raise ConfigError(
       f'Config.dataset_loader must be one of {", ".join(loaders)}, got '
       f'{config.dataset_loader!r}'
     )
+  _validate_blur_kernels(config)
+  if config.cpu_devices < 0:
+    raise ConfigError(
+      f'Config.cpu_devices must be >= 0, got {config.cpu_devices}'
+    )
+  if config.train_data_sharding not in ('auto', 'replicated', 'sharded'):
+    raise ConfigError(
+      'Config.train_data_sharding must be "auto", "replicated" or "sharded", '
+      f'got {config.train_data_sharding!r}'
+    )
+  if config.blur_kernel_shape not in ('gaussian', 'disk'):
+    raise ConfigError(
+      'Config.blur_kernel_shape must be "gaussian" or "disk", got '
+      f'{config.blur_kernel_shape!r}'
+    )
+  for name in _POSITIVE_INT_FIELDS:
+    if getattr(config, name) < 1:
+      raise ConfigError(
+        f'Config.{name} must be >= 1, got {getattr(config, name)}'
+      )
+  if not config.near < config.far or config.near < 0:
+    raise ConfigError(
+      f'Config.near and Config.far must satisfy 0 <= near < far, got '
+      f'near={config.near}, far={config.far}'
+    )
+  _validate_lens_options(config)
+  if config.lr_init <= 0 or config.lr_final <= 0:
+    raise ConfigError('Config.lr_init and Config.lr_final must be > 0')
+
+
+def _validate_blur_kernels(config: Config):
+  """Checks the P-training kernel bank: sizes, probabilities, anneal.
+
+  Raises:
+    ConfigError: a size is not an odd positive integer, the probabilities
+      (or the final ones) do not match the sizes or do not sum to 1, or
+      blur_anneal_start is outside [0, 1].
+  """
   sizes = tuple(config.blur_kernel_sizes)
   probs = tuple(config.blur_kernel_probs)
   if not sizes:
@@ -166,41 +222,16 @@ def validate_config(config: Config):
       'Config.blur_anneal_start must be in [0, 1], got '
       f'{config.blur_anneal_start}'
     )
-  if config.cpu_devices < 0:
-    raise ConfigError(
-      f'Config.cpu_devices must be >= 0, got {config.cpu_devices}'
-    )
-  if config.train_data_sharding not in ('auto', 'replicated', 'sharded'):
-    raise ConfigError(
-      'Config.train_data_sharding must be "auto", "replicated" or "sharded", '
-      f'got {config.train_data_sharding!r}'
-    )
-  if config.blur_kernel_shape not in ('gaussian', 'disk'):
-    raise ConfigError(
-      'Config.blur_kernel_shape must be "gaussian" or "disk", got '
-      f'{config.blur_kernel_shape!r}'
-    )
-  positive_ints = (
-    'batch_size',
-    'max_steps',
-    'checkpoint_every',
-    'print_every',
-    'render_chunk_size',
-    'max_nonfinite_steps',
-    'keep_checkpoints',
-    'train_subapertures',
-    'render_subapertures',
-  )
-  for name in positive_ints:
-    if getattr(config, name) < 1:
-      raise ConfigError(
-        f'Config.{name} must be >= 1, got {getattr(config, name)}'
-      )
-  if not config.near < config.far or config.near < 0:
-    raise ConfigError(
-      f'Config.near and Config.far must satisfy 0 <= near < far, got '
-      f'near={config.near}, far={config.far}'
-    )
+
+
+def _validate_lens_options(config: Config):
+  """Checks the lens options: sub-apertures, learned focus, focal length.
+
+  Raises:
+    ConfigError: an option that needs metric rays is set with use_ndc,
+      learn_focus is set without use_image_lens, or focus_lr_mult or
+      focal_length is not > 0.
+  """
   if config.train_subapertures > 1 and config.use_ndc:
     raise ConfigError(
       'Config.train_subapertures > 1 needs metric rays: it is not supported '
@@ -229,8 +260,6 @@ def validate_config(config: Config):
     raise ConfigError(
       f'Config.focal_length must be > 0 or None, got {config.focal_length}'
     )
-  if config.lr_init <= 0 or config.lr_final <= 0:
-    raise ConfigError('Config.lr_init and Config.lr_final must be > 0')
 
 
 def define_common_flags():

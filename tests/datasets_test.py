@@ -363,6 +363,20 @@ def test_llff_no_hardcoded_test_indices(tmp_path):
   np.testing.assert_array_equal(test.poses_bounds_indices, [0])
 
 
+def test_holdout_indices_every_llffhold_th_image_is_test():
+  np.testing.assert_array_equal(
+    datasets.base.holdout_indices(10, 4, 'test', 'x'), [0, 4, 8]
+  )
+  np.testing.assert_array_equal(
+    datasets.base.holdout_indices(10, 4, 'val', 'x'), [0, 4, 8]
+  )
+  np.testing.assert_array_equal(
+    datasets.base.holdout_indices(10, 4, 'train', 'x'), [1, 2, 3, 5, 6, 7, 9]
+  )
+  with pytest.raises(datasets.DataError, match='x: the train split is empty'):
+    datasets.base.holdout_indices(1, 8, 'train', 'x')
+
+
 def test_llff_factor_downsamples(tmp_path):
   _write_llff(tmp_path, full_hw=(16, 16), defocus=False)
   config = _config(tmp_path, dataset_loader='llff', factor=2, llffhold=2)

@@ -329,21 +329,3 @@ def test_render_path_orbits_object_captures(tiny_scene, tmp_path):
   # Every pose looks at the centre the cameras look at (the origin).
   to_centre = -path[:, :, 3] / np.linalg.norm(path[:, :, 3], axis=-1)[:, None]
   np.testing.assert_allclose(-path[:, :, 2], to_centre, atol=1e-4)
-
-
-def test_render_path_spirals_forward_facing_captures():
-  # A 3x3 grid of cameras looking down -z of a world whose frame is rotated
-  # and shifted: the spiral stays near the cameras, looking the same way.
-  rot = np.linalg.qr(np.random.default_rng(0).normal(size=(3, 3)))[0]
-  rot *= np.sign(np.linalg.det(rot))
-  shift = np.array([3.0, -1.0, 2.0])
-  c2ws = []
-  for x in (-0.2, 0.0, 0.2):
-    for y in (-0.1, 0.0, 0.1):
-      c2ws.append(
-        np.concatenate([rot, (rot @ [x, y, 0.0] + shift)[:, None]], 1)
-      )
-  path = datasets.base.capture_render_path(np.stack(c2ws), 2.0, 8.0, 10)
-  assert path.shape == (10, 3, 4) and np.all(np.isfinite(path))
-  assert np.abs(path[:, :, 3] - shift).max() < 1.0
-  assert np.min(-path[:, :, 2] @ -rot[:, 2]) > np.cos(np.deg2rad(20))

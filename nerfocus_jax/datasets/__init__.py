@@ -2,9 +2,10 @@
 
 Conventions and file layouts are fixed by shared/LENS_AND_DATA.md. base.py
 holds what every layout shares (DataError, image I/O, make_rays, Dataset,
-DefocusSet, the capture helpers: per-image cameras, bounds); blender.py,
-llff.py, transforms.py (nerfstudio / instant-ngp transforms.json) and
-colmap.py (COLMAP sparse models) hold one layout each. Every problem with
+DefocusSet); capture.py what the two capture layouts share (per-image
+cameras, the hold-out split, bounds, render path); blender.py, llff.py,
+transforms.py (nerfstudio / instant-ngp transforms.json) and colmap.py
+(COLMAP sparse models) hold one layout each. Every problem with
 the files on disk raises DataError with a one-line message naming the file
 and the problem.
 """

@@ -7,10 +7,14 @@ depth), and for the train split the whole P-training kernel bank
 (blurred_images[k] is the bank's k-th kernel applied to every image), so one
 object serves every kernel variant.
 
+What only the capture layouts (transforms.json, COLMAP) share, their bounds
+and render path, is in capture.py.
+
 Every problem with the files on disk raises DataError with a one-line message
 naming the file and the problem.
 """
 
+from collections.abc import Collection
 from collections.abc import Sequence
 import dataclasses
 import os
@@ -188,6 +192,35 @@ def list_images(folder: str) -> list[str]:
   if not names:
     raise DataError(f'{folder}: no images ({"/".join(IMAGE_EXTENSIONS)})')
   return names
+
+
+def holdout_indices(
+  num: int, llffhold: int, split: str, where: str
+) -> np.ndarray:
+  """Every llffhold-th image (0, llffhold, ...) is test and val, as LLFF.
+
+  Args:
+    num: number of images in the scene.
+    llffhold: Config.llffhold (>= 1).
+    split: 'train', 'val' or 'test'.
+    where: the scene file or folder, for messages.
+
+  Returns:
+    [M] int indices of the split's images.
+
+  Raises:
+    DataError: the split would be empty.
+  """
+  if llffhold < 1:
+    raise ValueError(f'Config.llffhold must be >= 1, got {llffhold}')
+  all_indices = np.arange(num)
+  i_test = all_indices[::llffhold]
+  indices = i_test if split != 'train' else np.setdiff1d(all_indices, i_test)
+  if indices.size == 0:
+    raise DataError(
+      f'{where}: the {split} split is empty ({num} images, llffhold={llffhold})'
+    )
+  return indices
 
 
 # ----------------------------------------------------------------------------
@@ -598,318 +631,41 @@ def parse_lenses(
   return apertures, focus
 
 
-# ----------------------------------------------------------------------------
-# Shared by the capture loaders (transforms.json, COLMAP): per-image cameras.
-
-# Percentiles of the sparse points' depths that bound each camera's view
-# (LLFF's imgs2poses uses the same 0.1 / 99.9), and the margins applied.
-POINT_DEPTH_PERCENTILES = (0.1, 99.9)
-NEAR_MARGIN = 0.9
-FAR_MARGIN = 1.1
-
-
-def factor_path(data_dir: str, rel_path: str, factor: int) -> tuple[str, int]:
-  """A capture file at downsampling factor: (path, downsampling left to do).
-
-  Captures ship downsampled copies beside the originals, COLMAP's and
-  nerfstudio's ns-process-data's images_2/, images_4/, ... (and masks_N/):
-  for "images/x.png" and factor N the file images_N/x.png is used where it
-  exists (nothing left to do), else images/x.png with N still to do.
-
-  Args:
-    data_dir: scene folder.
-    rel_path: the file's path relative to data_dir, as in the capture.
-    factor: Config.factor (<= 1: full size).
-
-  Returns:
-    The normalised path and the factor still to apply by area averaging.
-  """
-  path = os.path.normpath(os.path.join(data_dir, rel_path))
-  if factor <= 1:
-    return path, 1
-  rel = os.path.relpath(path, data_dir)
-  parts = rel.split(os.sep)
-  if len(parts) > 1:
-    parts[0] = f'{parts[0]}_{factor}'
-    small = os.path.join(data_dir, *parts)
-    if os.path.isfile(small):
-      return small, 1
-  return path, factor
-
-
-def load_capture_image(
+def parse_lens_file(
   path: str,
-  todo: int,
-  factor: int,
-  expected_size: Optional[tuple[int, int]],
-  where: str,
-  white_bkgd: bool,
-) -> np.ndarray:
-  """Loads one capture image, checks its size and downsamples it.
+  known_names: Collection[str],
+  names: list[str],
+  allow_unknown_focus: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+  """Per-image lens settings from a lens.json (LLFF and COLMAP layouts).
 
   Args:
-    path: image file (from factor_path).
-    todo: downsampling still to do (from factor_path).
-    factor: Config.factor the capture is loaded at (>= 1).
-    expected_size: (width, height) at full size from the capture's
-      intrinsics, or None (unchecked).
-    where: the capture file and frame, for messages ('x.json: frame 3').
-    white_bkgd: composite RGBA on white (else black).
+    path: the JSON file: an object mapping image names to {"aperture",
+      "focus_distance"}; the images it omits are pinholes.
+    known_names: every image name of the scene (the file may name no other).
+    names: the split's image names, in order.
+    allow_unknown_focus: accept lenses without "focus_distance"
+      (Config.learn_focus).
 
   Returns:
-    [H, W, 3] float32 image at the loaded resolution.
+    apertures [N] and focus distances [N] of the split's images, float32, in
+    the file's units (see parse_lenses).
 
   Raises:
-    DataError: unreadable, or its size disagrees with expected_size.
+    DataError: the file is not such an object or names an unknown image.
   """
-  img = load_image(path)
-  if expected_size is not None:
-    width, height = expected_size
-    # A shipped images_N/ copy has the full size divided by N, rounded
-    # either way (ffmpeg and COLMAP's image_undistorter round differently).
-    div = max(factor, 1) // todo
-    ok_w = img.shape[1] in (width // div, -(-width // div))
-    ok_h = img.shape[0] in (height // div, -(-height // div))
-    if not (ok_w and ok_h):
-      raise DataError(
-        f'{path}: image size {img.shape[1]}x{img.shape[0]} disagrees with '
-        f'the {width}x{height} camera of {where}'
-        + (f' (downsampled by {div})' if div > 1 else '')
-      )
-  return downsample(to_rgb(img, white_bkgd), todo)
-
-
-def holdout_indices(
-  num: int, llffhold: int, split: str, where: str
-) -> np.ndarray:
-  """Every llffhold-th image (0, llffhold, ...) is test and val, as LLFF.
-
-  Args:
-    num: number of images in the capture.
-    llffhold: Config.llffhold (>= 1).
-    split: 'train', 'val' or 'test'.
-    where: the capture, for messages.
-
-  Returns:
-    [M] int indices of the split's images.
-
-  Raises:
-    DataError: the split would be empty.
-  """
-  if llffhold < 1:
-    raise ValueError(f'Config.llffhold must be >= 1, got {llffhold}')
-  all_indices = np.arange(num)
-  i_test = all_indices[::llffhold]
-  indices = i_test if split != 'train' else np.setdiff1d(all_indices, i_test)
-  if indices.size == 0:
+  mapping = load_json(path)
+  if not isinstance(mapping, dict):
     raise DataError(
-      f'{where}: the {split} split is empty ({num} images, llffhold={llffhold})'
+      f'{path}: expected an object mapping image names to '
+      '{"aperture", "focus_distance"}'
     )
-  return indices
-
-
-@dataclasses.dataclass
-class SceneBounds:
-  """near/far on t and an axis-aligned scene box, with how they were found.
-
-  Attributes:
-    near: near bound on t (depth along the optical axis), scene units.
-    far: far bound on t.
-    box: [2, 3] min and max corners of the scene box.
-    rule: 'points' or 'cameras'.
-  """
-
-  near: float
-  far: float
-  box: np.ndarray
-  rule: str
-
-
-def bounds_from_points(
-  c2ws: np.ndarray,
-  intrinsics: np.ndarray,
-  width: int,
-  height: int,
-  points: np.ndarray,
-) -> Optional[SceneBounds]:
-  """near/far and box from a sparse point cloud (the LLFF rule).
-
-  Each camera's depths are those of the points in front of it (depth > 0)
-  that project inside its image; its near and far are the 0.1st and 99.9th
-  percentiles of them. near = 0.9 x the smallest camera near, far = 1.1 x
-  the largest camera far. The box spans the 0.1st to 99.9th percentile of
-  the points along each axis.
-
-  Args:
-    c2ws: [N, 3, 4] camera-to-world matrices, NeRF convention (all the
-      capture's cameras, so every split gets the same bounds).
-    intrinsics: [N, 4] (fx, fy, cx, cy), pixels, at full size.
-    width: image width at full size, pixels.
-    height: image height at full size, pixels.
-    points: [P, 3] points, scene units.
-
-  Returns:
-    SceneBounds, or None where no camera sees a point.
-  """
-  points = np.asarray(points, np.float64).reshape(-1, 3)
-  if points.shape[0] == 0:
-    return None
-  lo_pct, hi_pct = POINT_DEPTH_PERCENTILES
-  nears, fars = [], []
-  for c2w, (fx, fy, cx, cy) in zip(c2ws, intrinsics, strict=True):
-    cam = (points - c2w[:3, 3]) @ c2w[:3, :3]  # World -> camera (NeRF).
-    depth = -cam[:, 2]
-    front = depth > 1e-9
-    u = cx + fx * cam[front, 0] / depth[front]
-    v = cy - fy * cam[front, 1] / depth[front]
-    inside = (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
-    seen = depth[front][inside]
-    if seen.size:
-      nears.append(np.percentile(seen, lo_pct))
-      fars.append(np.percentile(seen, hi_pct))
-  if not nears:
-    return None
-  box = np.percentile(points, [lo_pct, hi_pct], axis=0)
-  return SceneBounds(
-    near=float(NEAR_MARGIN * min(nears)),
-    far=float(FAR_MARGIN * max(fars)),
-    box=box.astype(np.float32),
-    rule='points',
+  unknown = sorted(set(mapping) - set(known_names))
+  if unknown:
+    raise DataError(f'{path}: no image named {unknown[0]!r}')
+  return parse_lenses(
+    [mapping.get(n) for n in names],
+    path,
+    list(names),
+    allow_unknown_focus=allow_unknown_focus,
   )
-
-
-def axes_centre(c2ws: np.ndarray) -> Optional[np.ndarray]:
-  """The point nearest to every camera's optical axis (least squares).
-
-  Args:
-    c2ws: [N, 3, 4] camera-to-world matrices, NeRF convention.
-
-  Returns:
-    [3] the point, or None where the axes are (nearly) parallel.
-  """
-  origins = c2ws[:, :3, 3].astype(np.float64)
-  axes = -c2ws[:, :3, 2].astype(np.float64)
-  axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
-  # sum_i (I - a_i a_i^T) c = sum_i (I - a_i a_i^T) o_i.
-  proj = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
-  lhs, rhs = proj.sum(0), (proj @ origins[:, :, None]).sum(0)[:, 0]
-  eig = np.linalg.eigvalsh(lhs)
-  # Near-parallel axes leave the system (nearly) singular along them.
-  if eig[0] < 1e-2 * eig[-1]:
-    return None
-  return np.linalg.solve(lhs, rhs)
-
-
-# A capture whose viewing directions spread by more than this (median angle
-# to the mean direction) is object-centred: its render path is an orbit.
-_ORBIT_SPREAD_DEG = 30.0
-
-
-def capture_render_path(
-  c2ws: np.ndarray, near: float, far: float, n_frames: int
-) -> np.ndarray:
-  """A render path for a capture in its own world frame.
-
-  Object-centred captures (viewing directions spread by more than 30 degrees
-  around their mean, axes meeting in front of the cameras) get an orbit
-  around the point nearest to all optical axes, at the median camera
-  distance and mean elevation, about the cameras' mean up vector.
-  Forward-facing ones get the LLFF spiral (camera_utils.generate_spiral_path)
-  computed in the recentred frame and mapped back.
-
-  Args:
-    c2ws: [N, 3, 4] camera-to-world matrices, NeRF convention.
-    near: the capture's near bound.
-    far: the capture's far bound.
-    n_frames: number of poses.
-
-  Returns:
-    [n_frames, 3, 4] float32 camera-to-world matrices.
-  """
-  c2ws = np.asarray(c2ws, np.float64)[:, :3, :4]
-  backs = c2ws[:, :3, 2] / np.linalg.norm(c2ws[:, :3, 2], axis=-1)[:, None]
-  mean_back = backs.sum(0)
-  mean_back /= max(np.linalg.norm(mean_back), 1e-12)
-  spread = np.rad2deg(np.median(np.arccos(np.clip(backs @ mean_back, -1, 1))))
-  centre = axes_centre(c2ws) if spread > _ORBIT_SPREAD_DEG else None
-  if centre is not None:
-    # The axes must meet in front of the cameras (depth > 0 along -z).
-    in_front = np.mean(np.sum((centre - c2ws[:, :3, 3]) * -backs, -1)) > 0
-    centre = centre if in_front else None
-  if centre is not None:
-    up = c2ws[:, :3, 1].sum(0)
-    up /= max(np.linalg.norm(up), 1e-12)
-    offsets = c2ws[:, :3, 3] - centre
-    dists = np.linalg.norm(offsets, axis=-1)
-    elevation = np.rad2deg(
-      np.mean(np.arcsin(np.clip(offsets @ up / dists, -1, 1)))
-    )
-    return camera_utils.generate_circle_poses(
-      n_frames, float(np.median(dists)), float(elevation), centre, up
-    )
-  recentred, transform = camera_utils.recenter_poses(c2ws)
-  bounds = np.tile([near, far], (c2ws.shape[0], 1))
-  path = camera_utils.generate_spiral_path(recentred, bounds, n_frames)
-  bottom = np.broadcast_to([0.0, 0.0, 0.0, 1.0], (n_frames, 1, 4))
-  full = np.concatenate([path.astype(np.float64), bottom], axis=1)
-  return (np.linalg.inv(transform) @ full)[:, :3, :4].astype(np.float32)
-
-
-def bounds_from_cameras(c2ws: np.ndarray, where: str) -> SceneBounds:
-  """near/far and box from the cameras alone (an object-centred capture).
-
-  The scene centre c is the point nearest to every optical axis (least
-  squares); with camera distances d_i = |o_i - c| the scene is taken to be
-  the sphere of radius r = median(d_i) / 2 around c, so near = max(min(d_i)
-  - r, 0.05 min(d_i)) and far = max(d_i) + r, and the box is c +- r. For the
-  NeRF-synthetic cameras (all at distance 4 from the origin) this gives
-  near 2 and far 6, the usual Blender bounds.
-
-  Args:
-    c2ws: [N, 3, 4] camera-to-world matrices, NeRF convention.
-    where: the capture, for messages.
-
-  Returns:
-    SceneBounds.
-
-  Raises:
-    DataError: the optical axes do not meet (e.g. a forward-facing capture
-      without points): bounds cannot be derived from the cameras.
-  """
-  origins = c2ws[:, :3, 3].astype(np.float64)
-  centre = axes_centre(c2ws)
-  if centre is None:
-    raise DataError(
-      f"{where}: the cameras' optical axes do not meet (a forward-facing "
-      'capture?), so near/far cannot come from the cameras: add a sparse '
-      'point cloud (ply_file_path / points3D)'
-    )
-  dists = np.linalg.norm(origins - centre, axis=-1)
-  radius = 0.5 * float(np.median(dists))
-  near = max(float(dists.min()) - radius, 0.05 * float(dists.min()))
-  far = float(dists.max()) + radius
-  box = np.stack([centre - radius, centre + radius]).astype(np.float32)
-  return SceneBounds(near=near, far=far, box=box, rule='cameras')
-
-
-class CaptureDataset(Dataset):
-  """A user's capture (transforms.json, COLMAP): shared render path, no GT.
-
-  Subclasses set all_camtoworlds [R, 3, 4] (every image's pose) in _load.
-  """
-
-  def spiral_path(self, n_frames: int = 120) -> np.ndarray:
-    """render.py's default path (--mode=path): capture_render_path.
-
-    An orbit for object-centred captures, the LLFF spiral for forward-facing
-    ones, over all the capture's cameras: [n_frames, 3, 4].
-    """
-    return capture_render_path(
-      self.all_camtoworlds, self.near, self.far, n_frames
-    )
-
-  @staticmethod
-  def load_defocus(config: Any) -> Optional[DefocusSet]:
-    """No separate defocus ground truth: lens frames train or test as such."""
-    del config
-    return None

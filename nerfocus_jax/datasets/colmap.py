@@ -19,7 +19,7 @@ stay in the model's units (scene_scale 1).
 
 Splits: images sorted by name, every Config.llffhold-th (0, 8, ...) is test
 and val, the rest train. near/far and box: from the model's 3D points as
-for transforms.json (base.bounds_from_points), else from the cameras.
+for transforms.json (capture.bounds_from_points), else from the cameras.
 
 Every image of the model must be registered and every photo in images/ must
 be in the model: otherwise a DataError names the image (never a silent
@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from nerfocus_jax.datasets import base
+from nerfocus_jax.datasets import capture
 
 # Parameter layouts of the supported COLMAP camera models:
 # fx, fy, cx, cy, (k1, k2, p1, p2, k3) from COLMAP's params.
@@ -178,113 +179,157 @@ def _model_name(camera: Any) -> str:
   return getattr(model, 'name', None) or str(camera.model_name)
 
 
-class Colmap(base.CaptureDataset):
+def _registered_images(rec: Any, images_file: str) -> list[Any]:
+  """The model's images sorted by name; DataError unless all have a pose.
+
+  Args:
+    rec: the pycolmap.Reconstruction.
+    images_file: the model's images.bin / .txt, for messages.
+
+  Returns:
+    [R] pycolmap Images, sorted by name.
+  """
+  images = sorted(rec.images.values(), key=lambda im: im.name)
+  if not images:
+    raise base.DataError(f'{images_file}: the model has no images')
+  for im in images:
+    if not _is_registered(im):
+      raise base.DataError(
+        f'{images_file}: image {im.name} (id {im.image_id}) is '
+        'unregistered (no pose): remove it from the model or re-run the '
+        'mapper'
+      )
+  return images
+
+
+def _check_photos_in_model(data_dir: str, model_dir: str, in_model: set[str]):
+  """Raises DataError for a photo in images/ that the model does not hold.
+
+  Args:
+    data_dir: scene folder.
+    model_dir: the model's folder, for messages.
+    in_model: the names of the model's images.
+  """
+  image_dir = os.path.join(data_dir, 'images')
+  for name in base.list_images(image_dir):
+    if name not in in_model:
+      raise base.DataError(
+        f'{os.path.join(image_dir, name)}: not in the COLMAP model '
+        f'{model_dir} (unregistered image): remove the photo or '
+        're-run the mapper'
+      )
+
+
+def _image_cameras(
+  rec: Any, images: list[Any], cameras_file: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, int]]]:
+  """Every image's pose and camera, at full size.
+
+  Args:
+    rec: the pycolmap.Reconstruction.
+    images: [R] its pycolmap Images.
+    cameras_file: the model's cameras.bin / .txt, for messages.
+
+  Returns:
+    [R, 3, 4] NeRF camera-to-world matrices, [R, 4] intrinsics (fx, fy, cx,
+    cy) in pixels and [R, 5] distortion (k1, k2, p1, p2, k3), float64, and
+    [R] (width, height) of each image's camera.
+  """
+  c2ws, intrinsics, distortion, sizes = [], [], [], []
+  for im in images:
+    camera = rec.cameras[im.camera_id]
+    intr, dist = camera_params(
+      _model_name(camera),
+      np.asarray(camera.params),
+      f'{cameras_file}: camera {im.camera_id} (image {im.name})',
+    )
+    pose = _pose_of(im)
+    c2ws.append(
+      cam_from_world_to_c2w(
+        pose.rotation.matrix(), np.asarray(pose.translation)
+      )
+    )
+    intrinsics.append(intr)
+    distortion.append(dist)
+    sizes.append((int(camera.width), int(camera.height)))
+  return np.stack(c2ws), np.stack(intrinsics), np.stack(distortion), sizes
+
+
+class Colmap(capture.CaptureDataset):
   """A COLMAP sparse model and images/ (see the module docstring).
 
   Attributes (besides Dataset's): intrinsics [N, 4], distortion [N, 5] or
   None, render_intrinsics [4], camera_ids [N] (COLMAP camera of each image),
-  bounds (base.SceneBounds), model_dir, all_camtoworlds [R, 3, 4] (every
+  bounds (capture.SceneBounds), model_dir, all_camtoworlds [R, 3, 4] (every
   image's pose, for spiral_path).
   """
 
   def _load(self, config: Any):
-    if config.use_ndc:
-      raise ValueError(
-        'Config.use_ndc is only supported for LLFF scenes (poses_bounds.npy)'
-      )
+    capture.reject_ndc(config)
     self.model_dir = find_model_dir(self.data_dir)
     rec = _read_reconstruction(self.model_dir)
     images_file = _model_file(self.model_dir, 'images')
     cameras_file = _model_file(self.model_dir, 'cameras')
-    images = sorted(rec.images.values(), key=lambda im: im.name)
-    if not images:
-      raise base.DataError(f'{images_file}: the model has no images')
-    for im in images:
-      if not _is_registered(im):
-        raise base.DataError(
-          f'{images_file}: image {im.name} (id {im.image_id}) is '
-          'unregistered (no pose): remove it from the model or re-run the '
-          'mapper'
-        )
-    image_dir = os.path.join(self.data_dir, 'images')
-    base.require_dir(image_dir, 'image folder')
+    images = _registered_images(rec, images_file)
     in_model = {im.name for im in images}
-    for name in base.list_images(image_dir):
-      if name not in in_model:
-        raise base.DataError(
-          f'{os.path.join(image_dir, name)}: not in the COLMAP model '
-          f'{self.model_dir} (unregistered image): remove the photo or '
-          're-run the mapper'
-        )
-    c2ws, intrinsics, distortion, sizes = [], [], [], []
-    for im in images:
-      camera = rec.cameras[im.camera_id]
-      intr, dist = camera_params(
-        _model_name(camera),
-        np.asarray(camera.params),
-        f'{cameras_file}: camera {im.camera_id} (image {im.name})',
-      )
-      pose = _pose_of(im)
-      c2ws.append(
-        cam_from_world_to_c2w(
-          pose.rotation.matrix(), np.asarray(pose.translation)
-        )
-      )
-      intrinsics.append(intr)
-      distortion.append(dist)
-      sizes.append((int(camera.width), int(camera.height)))
-    c2ws = np.stack(c2ws)
-    intrinsics, distortion = np.stack(intrinsics), np.stack(distortion)
+    _check_photos_in_model(self.data_dir, self.model_dir, in_model)
+    c2ws, intrinsics, distortion, sizes = _image_cameras(
+      rec, images, cameras_file
+    )
     base.check_poses(c2ws, images_file, [f'image {im.name}' for im in images])
     factor = max(int(config.factor), 1)
     indices = base.holdout_indices(
       len(images), config.llffhold, self.split, self.model_dir
     )
     indices = indices[self._kept(indices.size)]
-    loaded, paths = [], []
-    for i in indices:
-      rel = os.path.join('images', images[i].name)
-      path, todo = base.factor_path(self.data_dir, rel, factor)
-      where = f'{cameras_file} camera {images[i].camera_id} ({images[i].name})'
-      loaded.append(
-        base.load_capture_image(
-          path, todo, factor, sizes[i], where, config.white_bkgd
-        )
-      )
-      paths.append(path)
-    self.images = base.stack_same_size(loaded, paths)
+    self.images = self._load_photos(
+      images, sizes, indices, factor, cameras_file, config.white_bkgd
+    )
     self.names = [images[i].name for i in indices]
     self.camera_ids = np.array([images[i].camera_id for i in indices])
-    self.camtoworlds = c2ws[indices].astype(np.float32)
-    self.all_camtoworlds = c2ws.astype(np.float32)
-    self.intrinsics = (intrinsics[indices] / factor).astype(np.float32)
-    self.distortion = (
-      distortion[indices].astype(np.float32) if np.any(distortion) else None
-    )
-    self.focal = float(self.intrinsics[0, 0])
+    self._set_cameras(c2ws, intrinsics, distortion, indices, factor)
     points = np.array([p.xyz for p in rec.points3D.values()], np.float64)
-    self.bounds = None
-    if points.size:
-      self.bounds = base.bounds_from_points(
-        c2ws, intrinsics, sizes[0][0], sizes[0][1], points
-      )
-    if self.bounds is None:
-      self.bounds = base.bounds_from_cameras(c2ws, self.model_dir)
+    self.bounds = capture.scene_bounds(
+      c2ws, intrinsics, sizes[0], points, self.model_dir
+    )
     self.near, self.far = self.bounds.near, self.bounds.far
     lens_path = os.path.join(self.data_dir, LENS_FILE)
     if os.path.isfile(lens_path):
-      mapping = base.load_json(lens_path)
-      if not isinstance(mapping, dict):
-        raise base.DataError(
-          f'{lens_path}: expected an object mapping image names to '
-          '{"aperture", "focus_distance"}'
-        )
-      unknown = sorted(set(mapping) - in_model)
-      if unknown:
-        raise base.DataError(f'{lens_path}: no image named {unknown[0]!r}')
-      self.lens_apertures, self.lens_focus_dists = base.parse_lenses(
-        [mapping.get(n) for n in self.names],
-        lens_path,
-        list(self.names),
-        allow_unknown_focus=config.learn_focus,
+      self.lens_apertures, self.lens_focus_dists = base.parse_lens_file(
+        lens_path, in_model, self.names, allow_unknown_focus=config.learn_focus
       )
+
+  def _load_photos(
+    self,
+    images: list[Any],
+    sizes: list[tuple[int, int]],
+    indices: np.ndarray,
+    factor: int,
+    cameras_file: str,
+    white_bkgd: bool,
+  ) -> np.ndarray:
+    """The split's photos from images/ (or images_N/), at the loaded size.
+
+    Args:
+      images: [R] every pycolmap Image of the model, sorted by name.
+      sizes: [R] (width, height) of each image's camera at full size.
+      indices: [N] int indices of the split's images.
+      factor: downsampling factor the images are loaded at (>= 1).
+      cameras_file: the model's cameras.bin / .txt, for messages.
+      white_bkgd: composite RGBA photos on white (else black).
+
+    Returns:
+      [N, H, W, 3] float32 images in [0, 1].
+    """
+    loaded, paths = [], []
+    for i in indices:
+      rel = os.path.join('images', images[i].name)
+      path, todo = capture.factor_path(self.data_dir, rel, factor)
+      where = f'{cameras_file} camera {images[i].camera_id} ({images[i].name})'
+      loaded.append(
+        capture.load_capture_image(
+          path, todo, factor, sizes[i], where, white_bkgd
+        )
+      )
+      paths.append(path)
+    return base.stack_same_size(loaded, paths)

@@ -142,17 +142,7 @@ class LLFF(base.Dataset):
         f'{pose_path}: {rows} poses but {len(names)} images in '
         f'{os.path.join(self.data_dir, "images")}'
       )
-    if config.llffhold < 1:
-      raise ValueError(f'Config.llffhold must be >= 1, got {config.llffhold}')
-    all_indices = np.arange(rows)
-    i_test = all_indices[:: config.llffhold]
-    i_train = np.setdiff1d(all_indices, i_test)
-    indices = i_train if self.split == 'train' else i_test
-    if indices.size == 0:
-      raise base.DataError(
-        f'{pose_path}: the {self.split} split is empty ({rows} images, '
-        f'llffhold={config.llffhold})'
-      )
+    indices = base.holdout_indices(rows, config.llffhold, self.split, pose_path)
     indices = indices[self._kept(indices.size)]
     self.poses_bounds_indices = indices
     self.names = [names[i] for i in indices]
@@ -167,20 +157,8 @@ class LLFF(base.Dataset):
     self.scene_scale = scene.scale
     lens_path = os.path.join(self.data_dir, LLFF_LENS_FILE)
     if os.path.isfile(lens_path):
-      mapping = base.load_json(lens_path)
-      if not isinstance(mapping, dict):
-        raise base.DataError(
-          f'{lens_path}: expected an object mapping image names to '
-          '{"aperture", "focus_distance"}'
-        )
-      unknown = sorted(set(mapping) - set(names))
-      if unknown:
-        raise base.DataError(f'{lens_path}: no image named {unknown[0]!r}')
-      apertures, focus = base.parse_lenses(
-        [mapping.get(n) for n in self.names],
-        lens_path,
-        list(self.names),
-        allow_unknown_focus=config.learn_focus,
+      apertures, focus = base.parse_lens_file(
+        lens_path, names, self.names, allow_unknown_focus=config.learn_focus
       )
       # Lens values are metric in the file; the loader rescaled the scene.
       self.lens_apertures = apertures * np.float32(self.scene_scale)

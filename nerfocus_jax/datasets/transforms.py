@@ -31,9 +31,9 @@ rest train (the LLFF hold-out).
 near/far and the scene box (attribute bounds): from the sparse point cloud
 where "ply_file_path" names one (per camera the 0.1st-99.9th percentile of
 the depths of the points it sees; near = 0.9 x the smallest, far = 1.1 x the
-largest: base.bounds_from_points), else from the cameras (the sphere around
+largest: capture.bounds_from_points), else from the cameras (the sphere around
 the point nearest to all optical axes, radius half the median camera
-distance: base.bounds_from_cameras; near 2, far 6 for NeRF-synthetic
+distance: capture.bounds_from_cameras; near 2, far 6 for NeRF-synthetic
 cameras). All frames' cameras enter, so every split has the same bounds.
 Poses stay in the file's units (scene_scale 1).
 """
@@ -46,6 +46,7 @@ import numpy as np
 
 from nerfocus_jax import camera_utils
 from nerfocus_jax.datasets import base
+from nerfocus_jax.datasets import capture
 
 TRANSFORMS_FILE = 'transforms.json'
 # camera_model values this loader handles: all perspective with at most the
@@ -294,22 +295,51 @@ def _split_indices(
   return indices
 
 
-class Transforms(base.CaptureDataset):
+def _frame_cameras(
+  meta: dict[str, Any], paths: list[str], path: str, labels: list[str]
+) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
+  """Every frame's camera (frame_camera), at full size.
+
+  Bounds use all the capture's cameras, so every frame's is read; an image
+  file is read for its size only where "w" / "h" are absent.
+
+  Args:
+    meta: the file's JSON object.
+    paths: [R] each frame's image file at full size.
+    path: transforms.json, for messages.
+    labels: [R] 'frame i', for messages.
+
+  Returns:
+    [R, 4] intrinsics (fx, fy, cx, cy) in pixels and [R, 5] distortion (k1,
+    k2, p1, p2, k3), float64, and [R] (width, height).
+  """
+  cams = []
+  for frame, img_path, label in zip(meta['frames'], paths, labels, strict=True):
+    size = (0, 0)
+    if _frame_value(frame, meta, 'w') is None or (
+      _frame_value(frame, meta, 'h') is None
+    ):
+      img = base.load_image(img_path)
+      size = (img.shape[1], img.shape[0])
+    cams.append(frame_camera(frame, meta, size, path, label))
+  intrinsics = np.stack([c[0] for c in cams])
+  distortion = np.stack([c[1] for c in cams])
+  return intrinsics, distortion, [c[2] for c in cams]
+
+
+class Transforms(capture.CaptureDataset):
   """nerfstudio / instant-ngp transforms.json (see the module docstring).
 
   Attributes (besides Dataset's): intrinsics [N, 4], distortion [N, 5] or
   None, render_intrinsics [4] (the split's first camera, for new poses),
   masks [N, H, W] float32 in [0, 1] (1 = use the pixel) or None,
   frame_indices [N] (each image's frame in transforms.json), bounds
-  (base.SceneBounds: near, far, box, rule), all_camtoworlds [R, 3, 4] (every
+  (capture.SceneBounds: near, far, box, rule), all_camtoworlds [R, 3, 4] (every
   frame's pose, for spiral_path).
   """
 
   def _load(self, config: Any):
-    if config.use_ndc:
-      raise ValueError(
-        'Config.use_ndc is only supported for LLFF scenes (poses_bounds.npy)'
-      )
+    capture.reject_ndc(config)
     base.require_dir(self.data_dir, 'scene folder')
     path = os.path.join(self.data_dir, TRANSFORMS_FILE)
     meta = _read_meta(path)
@@ -320,77 +350,26 @@ class Transforms(base.CaptureDataset):
     )
     base.check_poses(c2ws, path, labels)
     factor = max(int(config.factor), 1)
-    # Intrinsics of every frame (bounds use all cameras); image sizes are
-    # read from the files only where "w" / "h" are absent.
     paths = [
       resolve_image_path(self.data_dir, str(f['file_path'])) for f in frames
     ]
-    cams = []
-    for frame, img_path, label in zip(frames, paths, labels, strict=True):
-      size = (0, 0)
-      if _frame_value(frame, meta, 'w') is None or (
-        _frame_value(frame, meta, 'h') is None
-      ):
-        img = base.load_image(img_path)
-        size = (img.shape[1], img.shape[0])
-      cams.append(frame_camera(frame, meta, size, path, label))
-    intrinsics = np.stack([c[0] for c in cams])
-    distortion = np.stack([c[1] for c in cams])
-    sizes = [c[2] for c in cams]
+    intrinsics, distortion, sizes = _frame_cameras(meta, paths, path, labels)
     indices = _split_indices(
       meta, self.data_dir, path, self.split, config.llffhold
     )
     indices = indices[self._kept(indices.size)]
     self.frame_indices = indices
-    images, masks, any_mask = [], [], False
-    for i in indices:
-      where = f'{path} frame {i}'
-      img_path, todo = base.factor_path(
-        self.data_dir, os.path.relpath(paths[i], self.data_dir), factor
-      )
-      images.append(
-        base.load_capture_image(
-          img_path, todo, factor, sizes[i], where, config.white_bkgd
-        )
-      )
-      mask = None
-      if frames[i].get('mask_path') is not None:
-        any_mask = True
-        mask_path, todo = base.factor_path(
-          self.data_dir, str(frames[i]['mask_path']), factor
-        )
-        mask = base.load_capture_image(
-          mask_path, todo, factor, sizes[i], where, False
-        )[..., 0]
-      masks.append(mask)
-    image_paths = [paths[i] for i in indices]
-    self.images = base.stack_same_size(images, image_paths)
-    if any_mask:
-      shape = self.images.shape[1:3]
-      self.masks = np.stack(
-        [np.ones(shape, np.float32) if m is None else m for m in masks]
-      ).astype(np.float32)
-    else:
-      self.masks = None
-    self.names = [os.path.basename(p) for p in image_paths]
-    self.camtoworlds = c2ws[indices].astype(np.float32)
-    self.all_camtoworlds = c2ws.astype(np.float32)
-    scale = np.array([1.0 / factor] * 4)
-    self.intrinsics = (intrinsics[indices] * scale).astype(np.float32)
-    self.distortion = (
-      distortion[indices].astype(np.float32) if np.any(distortion) else None
+    self.images, self.masks = self._load_frames(
+      frames, paths, sizes, indices, factor, path, config.white_bkgd
     )
-    self.focal = float(self.intrinsics[0, 0])
+    self.names = [os.path.basename(paths[i]) for i in indices]
+    self._set_cameras(c2ws, intrinsics, distortion, indices, factor)
     # Bounds from the sparse points, else the cameras (module docstring).
-    self.bounds = None
     ply = meta.get('ply_file_path')
+    points = None
     if ply is not None:
       points = read_ply_points(os.path.join(self.data_dir, str(ply)))
-      self.bounds = base.bounds_from_points(
-        c2ws, intrinsics, sizes[0][0], sizes[0][1], points
-      )
-    if self.bounds is None:
-      self.bounds = base.bounds_from_cameras(c2ws, path)
+    self.bounds = capture.scene_bounds(c2ws, intrinsics, sizes[0], points, path)
     self.near, self.far = self.bounds.near, self.bounds.far
     lenses = [frames[i].get('lens') for i in indices]
     if any(lens is not None for lens in lenses):
@@ -400,3 +379,56 @@ class Transforms(base.CaptureDataset):
         [f'frame {i}' for i in indices],
         allow_unknown_focus=config.learn_focus,
       )
+
+  def _load_frames(
+    self,
+    frames: list[dict[str, Any]],
+    paths: list[str],
+    sizes: list[tuple[int, int]],
+    indices: np.ndarray,
+    factor: int,
+    path: str,
+    white_bkgd: bool,
+  ) -> tuple[np.ndarray, Optional[np.ndarray]]:
+    """The split's images and masks, at the loaded resolution.
+
+    Args:
+      frames: [R] the file's frame objects.
+      paths: [R] each frame's image file at full size.
+      sizes: [R] (width, height) of each frame's camera at full size.
+      indices: [N] int indices of the split's frames.
+      factor: downsampling factor the images are loaded at (>= 1).
+      path: transforms.json, for messages.
+      white_bkgd: composite RGBA images on white (else black).
+
+    Returns:
+      [N, H, W, 3] float32 images in [0, 1], and [N, H, W] float32 masks in
+      [0, 1] (all ones for a frame without "mask_path"), or None where no
+      frame of the split has a mask.
+    """
+    images, masks = [], []
+    for i in indices:
+      where = f'{path} frame {i}'
+      img_path, todo = capture.factor_path(
+        self.data_dir, os.path.relpath(paths[i], self.data_dir), factor
+      )
+      images.append(
+        capture.load_capture_image(
+          img_path, todo, factor, sizes[i], where, white_bkgd
+        )
+      )
+      mask = None
+      if frames[i].get('mask_path') is not None:
+        mask_path, todo = capture.factor_path(
+          self.data_dir, str(frames[i]['mask_path']), factor
+        )
+        mask = capture.load_capture_image(
+          mask_path, todo, factor, sizes[i], where, False
+        )[..., 0]
+      masks.append(mask)
+    images = base.stack_same_size(images, [paths[i] for i in indices])
+    if all(m is None for m in masks):
+      return images, None
+    ones = np.ones(images.shape[1:3], np.float32)
+    masks = [ones if m is None else m for m in masks]
+    return images, np.stack(masks).astype(np.float32)
