@@ -64,24 +64,8 @@ def integrated_pos_enc(
   shape = means.shape[:-1] + (-1,)
   scaled_means = (means[..., None, :] * scales[:, None]).reshape(shape)
   scaled_vars = (variances[..., None, :] * scales[:, None] ** 2).reshape(shape)
-  # cos(x) = sin(x + pi / 2), and both share one attenuation factor.
-  attenuation = jnp.exp(-0.5 * scaled_vars)
-  sines = math.safe_sin(
-    jnp.concatenate([scaled_means, scaled_means + 0.5 * jnp.pi], axis=-1)
+  # cos(x) = sin(x + pi / 2), with the same variance.
+  return expected_sin(
+    jnp.concatenate([scaled_means, scaled_means + 0.5 * jnp.pi], axis=-1),
+    jnp.concatenate([scaled_vars] * 2, axis=-1),
   )
-  return sines * jnp.concatenate([attenuation] * 2, axis=-1)
-
-
-def covariance_diagonal(covs: jax.Array, diag: bool) -> jax.Array:
-  """The diagonal of covariances given full ([..., 3, 3]) or diagonal.
-
-  Args:
-    covs: [..., 3, 3] full or [..., 3] diagonal covariances.
-    diag: whether covs are already diagonal.
-
-  Returns:
-    [..., 3] the variances along the world axes (what IPE needs).
-  """
-  if diag:
-    return covs
-  return jnp.diagonal(covs, axis1=-2, axis2=-1)

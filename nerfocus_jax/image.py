@@ -22,11 +22,6 @@ def mse_to_psnr(mse: Array) -> jax.Array:
   return -10.0 / jnp.log(10.0) * jnp.log(mse)
 
 
-def psnr_to_mse(psnr: Array) -> jax.Array:
-  """The mean squared error of a PSNR in dB (inverse of mse_to_psnr)."""
-  return jnp.exp(-0.1 * jnp.log(10.0) * psnr)
-
-
 def compute_psnr(img0: Array, img1: Array) -> jax.Array:
   """PSNR in dB between two images in [0, 1] of the same shape."""
   return mse_to_psnr(jnp.mean((jnp.asarray(img0) - jnp.asarray(img1)) ** 2))

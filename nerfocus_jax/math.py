@@ -61,17 +61,6 @@ def safe_sin(x: jax.Array) -> jax.Array:
   return poly * r
 
 
-def safe_cos(x: jax.Array) -> jax.Array:
-  """cos(x) = sin(x + pi / 2), with safe_sin's accuracy."""
-  return safe_sin(jnp.asarray(x) + np.float32(np.pi / 2))
-
-
-def safe_div(n: jax.Array, d: jax.Array, eps: float = 1e-30) -> jax.Array:
-  """Divides n by d with |d| clamped away from zero (keeping its sign)."""
-  d_safe = jnp.where(d >= 0, jnp.maximum(d, eps), jnp.minimum(d, -eps))
-  return n / d_safe
-
-
 def log_lerp(t: jax.Array, v0: float, v1: float) -> jax.Array:
   """Interpolates log-linearly from v0 (t = 0) to v1 (t = 1)."""
   if v0 <= 0 or v1 <= 0:

@@ -82,25 +82,6 @@ def colorize_depth(
   return np.where(finite[..., None], rgb, 0.0).astype(np.float32)
 
 
-def error_map(
-  pred: np.ndarray, gt: np.ndarray, max_error: Optional[float] = None
-) -> np.ndarray:
-  """Per-pixel RMS colour error, coloured with Turbo.
-
-  Args:
-    pred: [H, W, C] predicted image in [0, 1].
-    gt: [H, W, C] ground-truth image.
-    max_error: error shown at the top of the colormap (default: the max).
-
-  Returns:
-    [H, W, 3] float32 RGB in [0, 1] (blue: small, red: large error).
-  """
-  err = np.sqrt(np.mean((np.asarray(pred, np.float64) - gt) ** 2, axis=-1))
-  if max_error is None:
-    max_error = float(err.max())
-  return turbo(err / max(max_error, np.finfo(np.float32).eps))
-
-
 def stack_images_side_by_side(
   images: Sequence[np.ndarray], pad: int = 0, pad_value: float = 1.0
 ) -> np.ndarray:

@@ -43,9 +43,3 @@ def test_large_inputs_are_finite():
   assert np.all(np.isfinite(ipe))
 
 
-def test_covariance_diagonal():
-  cov = jnp.array(np.diag([1.0, 2.0, 3.0]))[None]
-  np.testing.assert_allclose(coord.covariance_diagonal(cov, False), [[1, 2, 3]])
-  np.testing.assert_allclose(
-    coord.covariance_diagonal(jnp.ones((1, 3)), True), jnp.ones((1, 3))
-  )

@@ -8,11 +8,10 @@ from skimage.metrics import structural_similarity
 from nerfocus_jax import image
 
 
-def test_psnr_mse_round_trip():
+def test_mse_to_psnr():
   mse = np.array([1e-6, 1e-3, 0.01, 0.5, 1.0])
   psnr = image.mse_to_psnr(mse)
   np.testing.assert_allclose(psnr, -10 * np.log10(mse), rtol=1e-6)
-  np.testing.assert_allclose(image.psnr_to_mse(psnr), mse, rtol=1e-5)
 
 
 def test_compute_psnr():

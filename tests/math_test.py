@@ -17,7 +17,8 @@ def test_safe_sin_accuracy_and_large_inputs():
   ref = np.sin(x.astype(np.float64))
   np.testing.assert_allclose(math.safe_sin(jnp.array(x)), ref, atol=5e-7)
   np.testing.assert_allclose(
-    math.safe_cos(jnp.array(x[:100_001])),
+    # The encodings take cos(x) as sin(x + pi / 2).
+    math.safe_sin(jnp.array(x[:100_001]) + np.float32(np.pi / 2)),
     np.cos(x[:100_001].astype(np.float64)),
     atol=5e-7,
   )
@@ -38,6 +39,3 @@ def test_learning_rate_decay_endpoints():
   np.testing.assert_allclose(delayed, 1e-3, rtol=1e-5)
 
 
-def test_safe_div():
-  np.testing.assert_allclose(math.safe_div(1.0, 0.0), 1e30, rtol=1e-5)
-  np.testing.assert_allclose(math.safe_div(1.0, 2.0), 0.5)

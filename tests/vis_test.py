@@ -26,15 +26,6 @@ def test_colorize_depth_near_is_red_and_nan_is_black():
   np.testing.assert_array_equal(rgb[1, 0], 0.0)
 
 
-def test_error_map_zero_for_equal_images():
-  img = np.random.default_rng(0).uniform(size=(4, 5, 3))
-  same = vis.error_map(img, img, max_error=1.0)
-  worst = vis.error_map(img, 1 - img, max_error=1.0)
-  assert same.shape == (4, 5, 3)
-  assert np.all(np.ptp(same.reshape(-1, 3), axis=0) < 1e-6)
-  assert not np.allclose(same, worst)
-
-
 def test_stack_images_side_by_side():
   out = vis.stack_images_side_by_side(
     [np.zeros((4, 3, 3)), np.ones((2, 5))], pad=1
