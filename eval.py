@@ -28,7 +28,7 @@ from nerfocus_jax import datasets
 from nerfocus_jax import image
 from nerfocus_jax import models
 from nerfocus_jax import parallel
-from nerfocus_jax import train_utils
+from nerfocus_jax import renderer
 from nerfocus_jax import utils
 from nerfocus_jax import vis
 
@@ -58,7 +58,7 @@ def score_images(
   """Renders every image of rays [M, H, W] and scores it against targets.
 
   num_sub > 1 renders each pixel as the mean of that many sub-aperture
-  cones (train_utils.render_image).
+  cones (renderer.render_image).
 
   Returns:
     A list of per-image dicts (name, psnr, ssim, seconds).
@@ -67,7 +67,7 @@ def score_images(
   results = []
   for i in tqdm.trange(len(names), desc=desc, file=sys.stderr):
     start = time.time()
-    out = train_utils.render_image(
+    out = renderer.render_image(
       render_fn,
       params,
       jax.tree.map(lambda x, i=i: x[i], rays),
@@ -131,7 +131,7 @@ def main(argv):
     )
   mesh = parallel.make_mesh()
   model, params, step = cli.load_trained_model(config, test, mesh)
-  render_fn = train_utils.create_render_fn(model, config)
+  render_fn = renderer.create_render_fn(model, config)
   eval_dir = os.path.join(config.train_dir, 'eval')
 
   count = test.size

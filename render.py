@@ -29,7 +29,7 @@ from nerfocus_jax import datasets
 from nerfocus_jax import image
 from nerfocus_jax import lens
 from nerfocus_jax import parallel
-from nerfocus_jax import train_utils
+from nerfocus_jax import renderer
 from nerfocus_jax import utils
 
 configs.define_common_flags()
@@ -72,7 +72,7 @@ class Renderer:
     self.mesh = mesh
     self.test = test
     self.params = params
-    self.render_fn = train_utils.create_render_fn(model, config)
+    self.render_fn = renderer.create_render_fn(model, config)
     self._pinhole_depths = {}
 
   def to_scene(self, value):
@@ -88,7 +88,7 @@ class Renderer:
     )
     # Sub-aperture sampling only where there is an aperture to split.
     num_sub = self.config.render_subapertures if aperture > 0 else 1
-    return train_utils.render_image(
+    return renderer.render_image(
       self.render_fn,
       self.params,
       rays,

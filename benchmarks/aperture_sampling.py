@@ -20,7 +20,7 @@ K's seconds over K = 1's from the same run. Forward-facing scenes are
 skipped: their rays are in NDC, where lens.split_aperture does not apply
 (Config.train_subapertures and render_subapertures reject NDC for the same
 reason). K > 1 renders as eval.py and render.py do with
-Config.render_subapertures = K (train_utils.render_image). K = 16 costs
+Config.render_subapertures = K (renderer.render_image). K = 16 costs
 16 times the render: --frame_stride=N scores every N-th frame only (the
 frames cycle through 3 lens settings per view, so take N prime to 3).
 Writes benchmarks/results/NAME.json.
@@ -43,7 +43,7 @@ from nerfocus_jax import cli  # noqa: E402
 from nerfocus_jax import configs  # noqa: E402
 from nerfocus_jax import image  # noqa: E402
 from nerfocus_jax import models  # noqa: E402
-from nerfocus_jax import train_utils  # noqa: E402
+from nerfocus_jax import renderer  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
 
@@ -56,7 +56,7 @@ def render_frames(render_fn, params, rays, num_sub, chunk, seed):
   for m in range(rays.origins.shape[0]):
     frame = jax.tree.map(lambda x: x[m], rays)  # noqa: B023
     key = jax.random.fold_in(jax.random.PRNGKey(seed), m)
-    out = train_utils.render_image(
+    out = renderer.render_image(
       render_fn, params, frame, chunk, num_sub=num_sub, rng=key
     )
     frames.append(out['rgb'])
@@ -83,7 +83,7 @@ def measure(name, overlays, scene, ks, args) -> dict | None:
     print(f'{scene}: NDC rays; aperture splitting needs metric rays. Skipped.')
     return None
   model, params, step = cli.load_trained_model(config, test)
-  render_fn = train_utils.create_render_fn(model, config)
+  render_fn = renderer.create_render_fn(model, config)
   coc = unseen_scenes.coc_maps(test, defocus, data_dir)
   keep = np.arange(0, len(defocus.names), args.frame_stride)
   coc = coc[keep]

@@ -38,7 +38,7 @@ from nerfocus_jax import datasets  # noqa: E402
 from nerfocus_jax import image  # noqa: E402
 from nerfocus_jax import lens  # noqa: E402
 from nerfocus_jax import models  # noqa: E402
-from nerfocus_jax import train_utils  # noqa: E402
+from nerfocus_jax import renderer  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
 GOLDEN_ANGLE = np.pi * (3 - np.sqrt(5))
@@ -121,14 +121,14 @@ def evaluate_run(name, config, ks, figure_frames, frame_step=1):
   model, params, step = cli.load_trained_model(config, test)
   chunk = config.render_chunk_size
   fns = {
-    lm: train_utils.create_render_fn(model.clone(lens_model=lm), config)
+    lm: renderer.create_render_fn(model.clone(lens_model=lm), config)
     for lm in lens.LENS_MODELS
   }
   ssim_fn = jax.jit(image.compute_ssim)
 
   def render(fn, rays):
     start = time.time()
-    out = train_utils.render_image(fn, params, rays, chunk)
+    out = renderer.render_image(fn, params, rays, chunk)
     return out, time.time() - start
 
   # Warm up the compiled shapes so no method pays for compilation.

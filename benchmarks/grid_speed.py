@@ -64,10 +64,13 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from nerfocus_jax import batching  # noqa: E402
+from nerfocus_jax import cli  # noqa: E402
 from nerfocus_jax import configs  # noqa: E402
 from nerfocus_jax import datasets  # noqa: E402
 from nerfocus_jax import grid  # noqa: E402
 from nerfocus_jax import models  # noqa: E402
+from nerfocus_jax import renderer  # noqa: E402
 from nerfocus_jax import train_utils  # noqa: E402
 
 DEMO = 'gin_configs/demo_ipe.gin'
@@ -195,11 +198,11 @@ def build_step(gin_files, bindings, data_dir):
     configs.parse_gin(gin_files, bindings, data_dir=data_dir, train_dir=tmp)
     config = configs.load_config()
     dataset = datasets.load_dataset('train', config)
-    sizing = train_utils.configure_grid(config, dataset, write=True)
+    sizing = cli.configure_grid(config, dataset, write=True)
     model, state, lr_fn = train_utils.create_train_state(
       jax.random.PRNGKey(0), dataset, config
     )
-    data = jax.device_put(train_utils.make_train_data(dataset, config))
+    data = jax.device_put(batching.make_train_data(dataset, config))
   batch = config.batch_size
   train_step = jax.jit(
     train_utils.create_train_step(
@@ -236,7 +239,7 @@ def measure(name, gin_files, bindings, repeats, data_dir, render_chunk):
   field_time = time_fn(
     field_fwd_bwd(model, holder['state'].params, batch, rng), repeats
   )
-  render_fn = train_utils.create_render_fn(model, config)
+  render_fn = renderer.create_render_fn(model, config)
   chunk = render_chunk
   render_rays = jax.tree.map(lambda x: x[:chunk], data.rays)
 

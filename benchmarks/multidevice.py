@@ -28,7 +28,7 @@ SCRIPT = textwrap.dedent(
   import jax, numpy as np
   sys.path.insert(0, sys.argv[3])
   import step_speed
-  from nerfocus_jax import configs, parallel, train_utils
+  from nerfocus_jax import batching, configs, parallel, train_utils
   configs.parse_gin([sys.argv[1]], [f'Config.batch_size = {sys.argv[2]}'])
   config = configs.load_config()
   mesh = parallel.make_mesh()
@@ -38,7 +38,7 @@ SCRIPT = textwrap.dedent(
   model, state, lr_fn = train_utils.create_train_state(
       jax.random.PRNGKey(0), step_speed._Dataset(rays), config)
   k = len(config.blur_kernel_sizes)
-  data = train_utils.TrainData(
+  data = batching.TrainData(
       rays=rays, images=rng.uniform(size=(k, pool, 3)).astype(np.float32),
       radius_scales=np.linspace(1, 3, k).astype(np.float32),
       kernel_logits=np.zeros(k, np.float32))

@@ -35,11 +35,12 @@ import common  # noqa: E402
 import defocus_accuracy  # noqa: E402
 
 from nerfocus_jax import cli  # noqa: E402
+from nerfocus_jax import cones  # noqa: E402
 from nerfocus_jax import configs  # noqa: E402
 from nerfocus_jax import datasets  # noqa: E402
 from nerfocus_jax import image  # noqa: E402
 from nerfocus_jax import render  # noqa: E402
-from nerfocus_jax import train_utils  # noqa: E402
+from nerfocus_jax import renderer  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
 
@@ -71,9 +72,10 @@ def closed_form_errors():
           d, a0, a1, radius, True, stable
         )
         row[name] = float(abs(cov[0, 2] - ref) / ref)
-      _, t_var, _ = render.composite_frustum_moments(
-        a0, a1, jnp.zeros(1), radius, jnp.zeros(1), jnp.ones(1)
+      pinhole = cones.ConeProfile(
+        jnp.zeros(1), radius, jnp.zeros(1), jnp.ones(1)
       )
+      _, t_var, _ = cones.composite_frustum_moments(a0, a1, pinhole)
       row['ours'] = float(abs(t_var[0] - ref) / ref)
       rows.append(row)
   return rows
@@ -83,14 +85,14 @@ def extreme_lens(config, apertures, focus_dists, k=8):
   """Non-finite counts and single cone vs aperture sampling."""
   test = datasets.load_dataset('test', config)
   model, params, _ = cli.load_trained_model(config, test)
-  render_fn = train_utils.create_render_fn(model, config)
+  render_fn = renderer.create_render_fn(model, config)
   c2w = test.camtoworlds[0]
   chunk = config.render_chunk_size
   rows = []
   for focus in focus_dists:
     for aperture in apertures:
       rays = test.pose_rays(c2w, aperture=aperture, focus_dist=focus)
-      out = train_utils.render_image(render_fn, params, rays, chunk)
+      out = renderer.render_image(render_fn, params, rays, chunk)
       bad = sum(int(np.sum(~np.isfinite(out[key]))) for key in out)
       row = {
         'aperture': aperture,
@@ -103,8 +105,7 @@ def extreme_lens(config, apertures, focus_dists, k=8):
           rays, c2w, aperture, focus, k
         ):
           acc = (
-            acc
-            + train_utils.render_image(render_fn, params, bundle, chunk)['rgb']
+            acc + renderer.render_image(render_fn, params, bundle, chunk)['rgb']
           )
         row['psnr_vs_aperture_sampling'] = float(
           image.compute_psnr(np.clip(out['rgb'], 0, 1), np.clip(acc / k, 0, 1))
@@ -142,7 +143,7 @@ def aliasing(config, train_dir, factors=(1, 2, 4)):
   config = configs.Config(**{**config.__dict__, 'train_dir': train_dir})
   test = datasets.load_dataset('test', config)
   model, params, step = cli.load_trained_model(config, test)
-  render_fn = train_utils.create_render_fn(model, config)
+  render_fn = renderer.create_render_fn(model, config)
   out = {}
   for factor in factors:
     psnrs = []
@@ -151,7 +152,7 @@ def aliasing(config, train_dir, factors=(1, 2, 4)):
         sub = jax.tree.map(lambda x, i=i: x[i], test.rays)
       else:
         sub = _block_rays(test, i, factor)
-      rendered = train_utils.render_image(
+      rendered = renderer.render_image(
         render_fn, params, sub, config.render_chunk_size
       )['rgb']
       gt = box_downsample(test.images[i], factor)

@@ -21,8 +21,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from nerfocus_jax import batching  # noqa: E402
 from nerfocus_jax import configs  # noqa: E402
 from nerfocus_jax import models  # noqa: E402
+from nerfocus_jax import renderer  # noqa: E402
 from nerfocus_jax import train_utils  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
@@ -85,7 +87,7 @@ def measure(name, gin_files, repeats, batch_size=None):
   kernels = len(config.blur_kernel_sizes)
   probs = np.asarray(config.blur_kernel_probs)
   data = jax.device_put(
-    train_utils.TrainData(
+    batching.TrainData(
       rays=rays,
       images=rng.uniform(size=(kernels, pool, 3)).astype(np.float32),
       radius_scales=np.linspace(1, 5, kernels).astype(np.float32),
@@ -147,7 +149,7 @@ def measure(name, gin_files, repeats, batch_size=None):
 
   mlp_time = time_fn(run_mlp, repeats)
 
-  render_fn = train_utils.create_render_fn(model, config)
+  render_fn = renderer.create_render_fn(model, config)
   chunk = config.render_chunk_size
   render_rays = jax.tree.map(lambda x: x[:chunk], rays)
 

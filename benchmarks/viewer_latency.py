@@ -52,7 +52,7 @@ def measure(gin_files, data_dir, train_dir, changes) -> dict:
   from nerfocus_jax import datasets  # noqa: PLC0415
   from nerfocus_jax import models  # noqa: PLC0415
   from nerfocus_jax import parallel  # noqa: PLC0415
-  from nerfocus_jax import train_utils  # noqa: PLC0415
+  from nerfocus_jax import renderer  # noqa: PLC0415
   from nerfocus_jax import viewer  # noqa: PLC0415
 
   configs.parse_gin(gin_files, [], data_dir=data_dir, train_dir=train_dir)
@@ -76,8 +76,8 @@ def measure(gin_files, data_dir, train_dir, changes) -> dict:
       frames.append((time.perf_counter(), frame))
       arrived.notify_all()
 
-  renderer = viewer.ProgressiveRenderer(
-    train_utils.create_render_fn(model, config),
+  progressive = viewer.ProgressiveRenderer(
+    renderer.create_render_fn(model, config),
     params,
     test,
     on_frame,
@@ -89,7 +89,7 @@ def measure(gin_files, data_dir, train_dir, changes) -> dict:
   fov = viewer.focal_to_fov(test.focal, test.height)
   start = viewer.View(c2w, fov, aspect, 0.0, 1.0)
   for i in range(len(levels)):  # compiles every level, as view.py does
-    frame = renderer.render_level(start, i, 0)
+    frame = progressive.render_level(start, i, 0)
   aperture, focus = viewer.default_lens(frame.depth, frame.focal)
 
   def wait_for(view, final):
@@ -104,22 +104,22 @@ def measure(gin_files, data_dir, train_dir, changes) -> dict:
   for k in range(changes):
     view = viewer.View(c2w, fov, aspect, aperture, focus * (1 + 0.02 * k))
     t0 = time.perf_counter()
-    renderer.request(view)
+    progressive.request(view)
     t_prev, f_prev = wait_for(view, final=False)
     t_full, _ = wait_for(view, final=True)
-    renderer.wait_idle(60)
+    progressive.wait_idle(60)
     idle.append((t_prev - t0, t_full - t0, f_prev.level))
     # A change half way through the full-resolution render.
     view = viewer.View(c2w, fov, aspect, aperture, focus * (1.5 + 0.02 * k))
-    renderer.request(view)
+    progressive.request(view)
     time.sleep(0.5 * (t_full - t_prev))
     view2 = viewer.View(c2w, fov, aspect, aperture, focus * (0.8 + 0.01 * k))
     t0 = time.perf_counter()
-    renderer.request(view2)
+    progressive.request(view2)
     t_prev, f_prev = wait_for(view2, final=False)
-    renderer.wait_idle(60)
+    progressive.wait_idle(60)
     busy.append((t_prev - t0, f_prev.level))
-  renderer.stop()
+  progressive.stop()
   heights = [levels[i] for _, _, i in idle]
   return {
     'gin_files': gin_files,

@@ -1,4 +1,8 @@
-"""Shared plumbing of the command-line tools: setup, one-line errors, lock."""
+"""Shared plumbing of the command-line tools.
+
+Setup (flags to a Config, the CPU device split, the scene-sized grid, a
+trained model restored), one-line errors and the train dir's lock.
+"""
 
 from collections.abc import Callable
 import fcntl
@@ -7,21 +11,30 @@ import os
 import socket
 import sys
 from typing import IO
+from typing import Any
 from typing import Optional
 
 from absl import flags
 from absl import logging
+import gin
 import jax
+from jax.experimental import multihost_utils
+import numpy as np
 
 from nerfocus_jax import checkpoints
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
+from nerfocus_jax import grid_sizing
 from nerfocus_jax import learned_focus
+from nerfocus_jax import models
 from nerfocus_jax import parallel
 from nerfocus_jax import train_utils
+from nerfocus_jax import utils
 
 # The file in a train dir that train.py holds locked while it runs.
 LOCK_FILE = 'train.lock'
+# Where train.py records the scene-sized grid (train_dir/GRID_SIZING_FILE).
+GRID_SIZING_FILE = 'grid_sizing.json'
 
 
 class TrainDirBusyError(RuntimeError):
@@ -174,6 +187,105 @@ def lock_train_dir(train_dir: str) -> Optional[IO[str]]:
   return lock
 
 
+def _size_grid_for(
+  dataset: Any, config: configs.Config, model: models.Model, grid: Any
+) -> dict[str, Any]:
+  """grid_sizing.sizing_from_scene of a training split, shared by processes.
+
+  Args:
+    dataset: the training split (its cameras, bounds and ray radii).
+    config: the run configuration (use_ndc).
+    model: an unbound gin-configured models.Model (its ray_shape).
+    grid: an unbound gin-configured models.Grid (the rule's options).
+
+  Returns:
+    The sizing dict; in a multi-process run, process 0's (sharded loads see
+    only their own process's cameras).
+  """
+  c2w = np.asarray(dataset.camtoworlds)
+  sizing = grid_sizing.sizing_from_scene(
+    camera_centers=c2w[:, :3, 3],
+    camera_axes=-c2w[:, :3, 2],
+    near=float(dataset.near),
+    far=float(dataset.far),
+    min_radius=float(np.min(dataset.rays.radii)),
+    ray_shape=model.ray_shape,
+    use_ndc=config.use_ndc,
+    min_resolution=grid.min_resolution,
+    max_log2_table_size=grid.max_log2_table_size,
+    table_factor=grid.table_factor,
+  )
+  if jax.process_count() > 1:
+    flat = np.array(
+      [*sizing['box_center'], sizing['box_half_size']]
+      + [sizing['max_resolution'], sizing['log2_table_size']],
+      np.float64,
+    )
+    flat = np.asarray(multihost_utils.broadcast_one_to_all(flat))
+    sizing.update(
+      box_center=tuple(float(c) for c in flat[:3]),
+      box_half_size=float(flat[3]),
+      max_resolution=int(flat[4]),
+      log2_table_size=int(flat[5]),
+    )
+  return sizing
+
+
+def configure_grid(
+  config: configs.Config, dataset: Any, write: bool = False
+) -> Optional[dict[str, Any]]:
+  """Sizes Model.encoding = 'grid' by the scene; binds the values in gin.
+
+  Call before the model is built. train.py computes the sizing from the
+  training split (grid_sizing states the rule), writes it to
+  TRAIN_DIR/GRID_SIZING_FILE and binds grid_sizing.SIZED_KEYS, so config.gin
+  records them; every later process of the run (resume, eval.py, render.py)
+  reads that file, so they all build the same grid whatever split they
+  load. Nothing happens for other encodings or with Grid.scene_sized =
+  False.
+
+  Args:
+    config: the run configuration (train_dir, use_ndc).
+    dataset: the training split when write, else any split (unused then).
+    write: compute and record the sizing (train.py's process 0; other
+      processes of a multi-host run receive process 0's values).
+
+  Returns:
+    The sizing dict bound, or None.
+
+  Raises:
+    ConfigError: not write and the run directory holds no sizing.
+  """
+  # Unbound modules carry the gin-bound settings (or the code defaults).
+  model, grid = models.Model(), models.Grid()
+  if model.encoding != 'grid' or not grid.scene_sized:
+    return None
+  path = os.path.join(config.train_dir, GRID_SIZING_FILE)
+  if os.path.isfile(path):
+    sizing = utils.load_json(path)
+    source = f'read from {path}'
+  elif not write:
+    raise configs.ConfigError(
+      f'{config.train_dir} holds no {GRID_SIZING_FILE} for the scene-sized '
+      'grid: run train.py first (or bind Grid.scene_sized = False)'
+    )
+  else:
+    sizing = _size_grid_for(dataset, config, model, grid)
+    if jax.process_index() == 0:
+      utils.save_json(path, sizing)
+    source = f'written to {path}'
+  # The parsed config is locked (finalised); these bindings are part of it.
+  with gin.unlock_config():
+    for key, value in grid_sizing.sizing_bindings(sizing).items():
+      gin.bind_parameter(key, value)
+  print(
+    f'grid sized by the scene (grid_sizing): {grid_sizing.describe(sizing)} '
+    f'({source})',
+    file=sys.stderr,
+  )
+  return sizing
+
+
 def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
   """Builds the model and restores the newest readable checkpoint.
 
@@ -193,7 +305,7 @@ def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
   num_focus = 0
   if config.learn_focus:
     num_focus = checkpoints.saved_num_focus_images(config.train_dir)
-  train_utils.configure_grid(config, dataset)
+  configure_grid(config, dataset)
   model, state, _ = train_utils.create_train_state(
     jax.random.PRNGKey(config.seed), dataset, config, num_focus
   )

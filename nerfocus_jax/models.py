@@ -12,6 +12,7 @@ import gin
 import jax
 import jax.numpy as jnp
 
+from nerfocus_jax import cones
 from nerfocus_jax import coord
 from nerfocus_jax import grid
 from nerfocus_jax import lens
@@ -91,7 +92,7 @@ class Grid(nn.Module):
 
   With scene_sized (the default) train.py replaces box_center,
   box_half_size, max_resolution and log2_table_size by values sized from
-  the scene (train_utils.configure_grid, grid.sizing_from_scene) and binds
+  the scene (cli.configure_grid, grid_sizing.sizing_from_scene) and binds
   them in config.gin; set scene_sized = False to use the bound ones.
 
   Attributes:
@@ -99,7 +100,7 @@ class Grid(nn.Module):
     log2_table_size: log2 of T, the most entries of one level.
     max_log2_table_size: the cap on log2_table_size when scene sized.
     table_factor: the sizing rule's table entries per finest-level vertex
-      of a box face (grid.sizing_from_scene), when scene sized.
+      of a box face (grid_sizing.sizing_from_scene), when scene sized.
     num_features: F, features per entry.
     min_resolution: the coarsest level's cells per box side.
     max_resolution: the finest level's cells per box side.
@@ -114,7 +115,7 @@ class Grid(nn.Module):
     means_scale: how a read at the frustum means is downweighted: 'rms'
       (the Gaussian's RMS standard deviation over the three axes, its
       length along the ray included) or 'cross_section' (the standard
-      deviation across the ray alone, grid.cross_section_scale).
+      deviation across the ray alone, cones.cross_section_scale).
     multisample_wide_only: multisample only batches that hold a wide cone
       (a P-training kernel wider than one pixel, or a lens with aperture
       > 0) and read the sharp ones at the frustum means; a lax.cond picks
@@ -182,12 +183,8 @@ class Grid(nn.Module):
     rng: Optional[jax.Array],
     tdist: jax.Array,
     rays: utils.Rays,
-    p0: jax.Array,
-    p1: jax.Array,
-    coc_slope: jax.Array,
-    t_focus: jax.Array,
+    profile: cones.ConeProfile,
     gaussians: tuple[jax.Array, jax.Array],
-    lens_model: str,
     is_coarse: bool = False,
     wide: Optional[jax.Array] = None,
   ) -> tuple[jax.Array, jax.Array]:
@@ -197,12 +194,8 @@ class Grid(nn.Module):
       rng: a PRNG key for the multisample rotations, or None.
       tdist: [..., n + 1] interval endpoints.
       rays: the Rays (batch shape [...]).
-      p0: [..., 1] pixel term constant part (render.cast_rays).
-      p1: [..., 1] pixel term slope.
-      coc_slope: [..., 1] defocus radius slope.
-      t_focus: [..., 1] ray parameter of the focal plane.
+      profile: the rays' cones.ConeProfile (arrays [..., 1]).
       gaussians: the frustums' means [..., n, 3] and diagonal covs [..., n, 3].
-      lens_model: 'diameter_sum' or 'variance_sum'.
       is_coarse: a coarse level (static; see coarse_multisamples).
       wide: a scalar bool, whether the batch holds a wide cone (read with
         multisample_wide_only), or None.
@@ -223,24 +216,14 @@ class Grid(nn.Module):
     def at_means():
       means, covs = gaussians
       if self.means_scale == 'cross_section':
-        scales = grid.cross_section_scale(
-          tdist, p0, p1, coc_slope, t_focus, lens_model
-        )
+        scales = cones.cross_section_scale(tdist, profile)
       else:
         scales = grid.gaussian_scale(covs)
       return read(means[..., None, :], scales[..., None])
 
     def multisampled():
-      points, perp = grid.multisample(
-        rng,
-        tdist,
-        rays.origins,
-        rays.directions,
-        p0,
-        p1,
-        coc_slope,
-        t_focus,
-        lens_model,
+      points, perp = cones.multisample(
+        rng, tdist, rays.origins, rays.directions, profile
       )
       return read(points, self.scale_mult * perp)
 
@@ -301,9 +284,9 @@ class Model(nn.Module):
         f'Model.lens_model must be one of {lens.LENS_MODELS}, got '
         f'{self.lens_model!r}'
       )
-    if self.ray_shape not in render.RAY_SHAPES:
+    if self.ray_shape not in cones.RAY_SHAPES:
       raise ValueError(
-        f'Model.ray_shape must be one of {render.RAY_SHAPES}, got '
+        f'Model.ray_shape must be one of {cones.RAY_SHAPES}, got '
         f'{self.ray_shape!r}'
       )
     if not self.num_samples or min(self.num_samples) < 1:
@@ -320,6 +303,38 @@ class Model(nn.Module):
       )
     else:
       self.coarse_mlp = None
+
+  def _encode(
+    self,
+    rng: Optional[jax.Array],
+    tdist: jax.Array,
+    rays: utils.Rays,
+    profile: cones.ConeProfile,
+    is_coarse: bool,
+    wide: Optional[jax.Array],
+  ) -> tuple[jax.Array, Optional[jax.Array]]:
+    """One level's frustums, encoded for the MLP.
+
+    Returns:
+      the encoding [..., n, F] and, for the grid, the part of each frustum
+      inside its box [..., n] (else None).
+    """
+    means, covs = render.cast_rays(
+      tdist, rays.origins, rays.directions, profile, diag=True
+    )
+    if self.encoding == 'grid':
+      return self.grid(
+        rng, tdist, rays, profile, (means, covs), is_coarse, wide
+      )
+    if self.encoding == 'ipe':
+      x = coord.integrated_pos_enc(
+        means, covs, self.min_deg_point, self.max_deg_point
+      )
+    else:
+      x = coord.pos_enc(
+        means, self.min_deg_point, self.max_deg_point, append_identity=False
+      )
+    return x, None
 
   def __call__(
     self,
@@ -350,6 +365,9 @@ class Model(nn.Module):
       * radius_scale
       * lens.pixel_radius_scale(rays.focus_dist, self.focal_length)
     )
+    profile = cones.cone_profile(
+      radii, coc_slope, t_focus, self.ray_shape, self.lens_model
+    )
     wide = None
     if self.grid is not None and self.grid.multisample_wide_only:
       # Whether any cone of the batch is wider than its pixel's (the others
@@ -372,43 +390,11 @@ class Model(nn.Module):
         tdist = stepfun.resample_intervals(
           key, tdist, weights, num_samples, self.resample_padding
         )
-      means, covs = render.cast_rays(
-        tdist,
-        rays.origins,
-        rays.directions,
-        radii,
-        coc_slope,
-        t_focus,
-        self.ray_shape,
-        diag=True,
-        lens_model=self.lens_model,
-      )
-      inside = None
       is_coarse = level < len(self.num_samples) - 1
+      grid_key = None
       if self.encoding == 'grid':
         grid_key, rng = random_split(rng)
-        p0, p1 = grid.pixel_terms(radii, self.ray_shape)
-        x, inside = self.grid(
-          grid_key,
-          tdist,
-          rays,
-          p0,
-          p1,
-          coc_slope,
-          t_focus,
-          (means, covs),
-          self.lens_model,
-          is_coarse,
-          wide,
-        )
-      elif self.encoding == 'ipe':
-        x = coord.integrated_pos_enc(
-          means, covs, self.min_deg_point, self.max_deg_point
-        )
-      else:
-        x = coord.pos_enc(
-          means, self.min_deg_point, self.max_deg_point, append_identity=False
-        )
+      x, inside = self._encode(grid_key, tdist, rays, profile, is_coarse, wide)
       mlp = self.coarse_mlp if (is_coarse and self.coarse_mlp) else self.mlp
       rgb, density = mlp(x, view_enc)
       if inside is not None:

@@ -26,7 +26,7 @@ import numpy as np
 
 from nerfocus_jax import camera_utils
 from nerfocus_jax import datasets
-from nerfocus_jax import train_utils
+from nerfocus_jax import renderer
 from nerfocus_jax import utils
 
 # OpenCV camera axes to OpenGL/NeRF ones (and back): flip y and z.
@@ -257,31 +257,6 @@ def default_lens(depth: np.ndarray, focal_px: float) -> tuple[float, float]:
   return aperture, focus
 
 
-def ray_to_pixel(
-  c2w: np.ndarray, focal: float, width: int, height: int, direction: Any
-) -> tuple[float, float]:
-  """Where a world-space ray direction from the camera centre hits the image.
-
-  Args:
-    c2w: [3, 4] NeRF-convention camera-to-world.
-    focal: focal length, pixels.
-    width: image width, pixels.
-    height: image height, pixels.
-    direction: [3] world-space direction (any length).
-
-  Returns:
-    Continuous (x, y) pixel coordinates (pixel i covers [i, i + 1)); NaN
-    for a direction that points behind the camera.
-  """
-  d_cam = np.asarray(c2w, np.float64)[:3, :3].T @ np.asarray(direction, float)
-  if d_cam[2] >= 0:
-    return math.nan, math.nan
-  # Inverse of pixels_to_rays: direction (x - cx) / f, -(y - cy) / f, -1.
-  x = 0.5 * width + focal * d_cam[0] / -d_cam[2]
-  y = 0.5 * height - focal * d_cam[1] / -d_cam[2]
-  return float(x), float(y)
-
-
 def screen_to_pixel(
   screen_pos: tuple[float, float], width: int, height: int
 ) -> tuple[int, int]:
@@ -409,16 +384,16 @@ def render_cancellable(
   mesh: Optional[Any] = None,
   num_sub: int = 1,
 ) -> dict[str, np.ndarray]:
-  """train_utils.render_image that stops between chunks when superseded.
+  """renderer.render_image that stops between chunks when superseded.
 
   Args:
-    render_fn: from train_utils.create_render_fn.
+    render_fn: from renderer.create_render_fn.
     params: model parameters.
     rays: Rays with batch shape [H, W].
     chunk_size: rays per call (fixed: one compiled shape).
     is_current: called before each chunk; False cancels.
     mesh: optional device mesh.
-    num_sub: sub-aperture rays per pixel (train_utils.render_image).
+    num_sub: sub-aperture rays per pixel (renderer.render_image).
 
   Returns:
     'rgb' [H, W, 3], 'depth' [H, W], 'acc' [H, W].
@@ -432,7 +407,7 @@ def render_cancellable(
       raise CancelledError()
 
   check()
-  return train_utils.render_image(
+  return renderer.render_image(
     render_fn,
     params,
     rays,

@@ -23,7 +23,7 @@ import viser
 from nerfocus_jax import image
 from nerfocus_jax import lens
 from nerfocus_jax import parallel
-from nerfocus_jax import train_utils
+from nerfocus_jax import renderer
 from nerfocus_jax import viewer
 from nerfocus_jax import vis
 
@@ -108,7 +108,7 @@ class ViewerApp:
     self.full_height = dataset.height
     levels, chunks = self._levels(self.full_height)
     self.renderer = viewer.ProgressiveRenderer(
-      train_utils.create_render_fn(model, config),
+      renderer.create_render_fn(model, config),
       params,
       dataset,
       self._on_frame,

@@ -1,14 +1,15 @@
-"""Tests for grid.py: hashing, interpolation, downweighting, multisampling."""
+"""Tests for grid.py: hashing, interpolation, downweighting, encoding."""
 
 import math
 
+import cone_reference
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nerfocus_jax import cones
 from nerfocus_jax import grid
-from nerfocus_jax import render
 
 
 def _trilinear_reference(values, x):
@@ -136,8 +137,9 @@ def test_dense_and_hashed_agree_without_collisions():
   t_hash = np.zeros((hashed.num_entries, 1))
   t_hash[h_idx] = vals
   x = np.random.default_rng(3).uniform(0, 1, (400, 3)).astype(np.float32)
-  idx, _ = grid.corner_indices_and_weights(jnp.asarray(x), hashed)
-  idx = np.asarray(idx)[:, 0]
+  level = (hashed.resolutions[0], hashed.sizes[0], hashed.offsets[0], False)
+  idx, _ = grid.level_corners(jnp.asarray(x), *level)
+  idx = np.asarray(idx)
   unique = np.array([len(set(row)) == 8 for row in idx])
   # Rows that collide between vertices break the copy; keep the others.
   collided = np.bincount(h_idx, minlength=2**8) > 1
@@ -173,58 +175,6 @@ def test_downweights_finite_gradients(scale):
   assert np.isfinite(g)
 
 
-def _one_ray(radius, aperture=0.0, focus=3.0):
-  origins = jnp.asarray([[0.0, 0.0, 3.0]])
-  directions = jnp.asarray([[0.0, 0.0, -1.0]])
-  tdist = jnp.asarray([[2.9, 3.1]])
-  p0, p1 = grid.pixel_terms(jnp.asarray([[radius]]), 'cone')
-  slope = jnp.asarray([[aperture / (2 * focus)]])
-  return tdist, origins, directions, p0, p1, slope, jnp.asarray([[focus]])
-
-
-def test_multisamples_match_frustum_moments():
-  """The 6 points' mean and spread are the composite frustum's moments."""
-  tdist, o, d, p0, p1, slope, t_focus = _one_ray(0.05, aperture=0.4, focus=2)
-  pts, perp = grid.multisample(None, tdist, o, d, p0, p1, slope, t_focus)
-  assert pts.shape == (1, 1, 6, 3) and perp.shape == (1, 1, 6)
-  t_mean, t_var, r_var = render.composite_frustum_moments(
-    tdist[..., :-1], tdist[..., 1:], p0, p1, slope, t_focus
-  )
-  t = 3.0 - np.asarray(pts[0, 0, :, 2])
-  np.testing.assert_allclose(t.mean(), t_mean[0, 0], rtol=1e-5)
-  np.testing.assert_allclose(t.var(), t_var[0, 0], rtol=1e-3)
-  # Laterally: zero mean, per-axis variance r(t)^2 / 4 of the composite disk.
-  xy = np.asarray(pts[0, 0, :, :2])
-  np.testing.assert_allclose(xy.mean(0), 0, atol=1e-6)
-  # The radius changes along the hexagon's spiral: isotropic only to ~2%.
-  np.testing.assert_allclose(xy.var(0).mean(), r_var[0, 0], rtol=1e-2)
-  np.testing.assert_allclose(xy.var(0), r_var[0, 0], rtol=0.05)
-
-
-def test_defocus_spreads_the_multisamples():
-  """Off the focal plane the points spread over the blur disk; on it not."""
-  base = _one_ray(0.001)
-  _, perp_pin = grid.multisample(None, *base)
-  far = _one_ray(0.001, aperture=0.5, focus=6.0)
-  _, perp_far = grid.multisample(None, *far)
-  on = _one_ray(0.001, aperture=0.5, focus=3.0)
-  _, perp_on = grid.multisample(None, *on)
-  coc = 0.5 * (6.0 - 3.0) / (2 * 6.0)
-  np.testing.assert_allclose(
-    np.asarray(perp_far - perp_pin).mean(), np.sqrt(0.5) * coc, rtol=0.02
-  )
-  # On the focal plane only the interval's own length adds blur.
-  assert np.asarray(perp_on).max() < 0.5 * np.asarray(perp_far).min()
-
-
-def test_multisample_random_rotation_keeps_radius():
-  args = _one_ray(0.02)
-  a, pa = grid.multisample(jax.random.PRNGKey(0), *args)
-  b, pb = grid.multisample(jax.random.PRNGKey(1), *args)
-  np.testing.assert_allclose(pa, pb, rtol=1e-6)
-  assert np.abs(np.asarray(a - b)).max() > 1e-4
-
-
 _ANALYTIC_LAYOUT = grid.make_layout(4, 20, 1, 8, 64)
 
 
@@ -248,9 +198,8 @@ def _cone_feature(table, key, origins, p1):
   directions = jnp.asarray([[0.0, 0.0, -1.0]])
   tdist = jnp.asarray([[1.99, 2.01]])
   zero, one = jnp.zeros((1, 1)), jnp.ones((1, 1))
-  pts, perp = grid.multisample(
-    key, tdist, origins, directions, zero, p1, zero, one
-  )
+  profile = cones.ConeProfile(zero, p1, zero, one)
+  pts, perp = cones.multisample(key, tdist, origins, directions, profile)
   f, inside = grid.encode(table, pts, 0.5 * perp, layout, jnp.zeros(3), 1.0)
   return jnp.mean(f), inside[0, 0]
 
@@ -310,19 +259,18 @@ _SMALL_LAYOUT = grid.make_layout(3, 10, 2, 4, 32)
 
 
 @jax.jit
-def _encode_grads(table, tdist, o, d, p0, p1, slope, t_focus):
+def _encode_grads(table, tdist, o, d, profile):
   """Gradients of a loss on multisampled features (table, radius, slope)."""
 
   def loss(table, p1, slope):
-    pts, perp = grid.multisample(
-      jax.random.PRNGKey(0), tdist, o, d, p0, p1, slope, t_focus
-    )
+    lensed = profile.replace(p1=p1, coc_slope=slope)
+    pts, perp = cones.multisample(jax.random.PRNGKey(0), tdist, o, d, lensed)
     f, inside = grid.encode(
       table, pts, 0.5 * perp, _SMALL_LAYOUT, jnp.zeros(3), 2.0
     )
     return jnp.sum(f**2) + jnp.sum(inside)
 
-  return jax.grad(loss, argnums=(0, 1, 2))(table, p1, slope)
+  return jax.grad(loss, argnums=(0, 1, 2))(table, profile.p1, profile.coc_slope)
 
 
 def _encode_reference(table, points, scales, layout, half):
@@ -406,10 +354,10 @@ def test_encode_finite_gradients(radius, aperture):
   table = 1e-2 * jax.random.normal(
     jax.random.PRNGKey(0), (layout.num_entries, 2)
   )
-  tdist, o, d, p0, p1, slope, t_focus = _one_ray(radius, aperture, focus=3.0)
+  _, o, d, profile = cone_reference.one_ray(radius, aperture, focus=3.0)
   tdist = jnp.asarray([[2.0, 2.5, 3.0, 3.5]])
 
-  grads = _encode_grads(table, tdist, o, d, p0, p1, slope, t_focus)
+  grads = _encode_grads(table, tdist, o, d, profile)
   for g in grads:
     assert np.all(np.isfinite(np.asarray(g)))
 
@@ -421,69 +369,6 @@ def test_gaussian_scale_finite(var):
   assert np.isfinite(s) and np.all(np.isfinite(g))
 
 
-def _cross_section_reference(t0, t1, p0, p1, slope, t_focus, n=200001):
-  """float64 per-axis lateral std of a diameter_sum composite frustum by a
-  fine quadrature: sqrt(int r^4 / (4 int r^2)) over [t0, t1]."""
-  t = np.linspace(t0, t1, n, dtype=np.float64)
-  r = p0 + p1 * t + slope * np.abs(t - t_focus)
-  return np.sqrt(np.trapezoid(r**4, t) / (4 * np.trapezoid(r**2, t)))
-
-
-@pytest.mark.parametrize(
-  't0,t1,radius,aperture,focus',
-  [
-    (2.0, 2.5, 1e-3, 0.0, 3.0),  # A = 0
-    (1000.0, 1000.01, 1e-3, 0.0, 3.0),  # a thin frustum far away
-    (2.9, 3.1, 1e-3, 0.5, 3.0),  # the focal plane inside the frustum
-    (2.0, 4.0, 1e-3, 1e4, 3.0),  # a very large aperture
-    (2.0, 2.1, 1e-3, 0.5, 0.01),  # focus near the camera
-  ],
-)
-def test_cross_section_scale_matches_a_fine_quadrature(
-  t0, t1, radius, aperture, focus
-):
-  p0, p1 = grid.pixel_terms(jnp.asarray([[radius]]), 'cone')
-  slope = aperture / (2 * focus)
-  s = grid.cross_section_scale(
-    jnp.asarray([[t0, t1]], jnp.float32),
-    p0,
-    p1,
-    jnp.asarray([[slope]], jnp.float32),
-    jnp.asarray([[focus]], jnp.float32),
-  )
-  want = _cross_section_reference(t0, t1, 0.0, radius, slope, focus)
-  np.testing.assert_allclose(float(s[0, 0]), want, rtol=2e-3)
-
-
-def test_cross_section_scale_leaves_out_the_length_along_the_ray():
-  """A long, thin frustum: the RMS over the axes is ruled by its length,
-  the cross-section's scale is sqrt(int r^4 / (4 int r^2)), about r / 2."""
-  tdist, o, d, p0, p1, slope, t_focus = _one_ray(1e-3)
-  tdist = jnp.asarray([[2.0, 2.5]])
-  cross = float(grid.cross_section_scale(tdist, p0, p1, slope, t_focus)[0, 0])
-  _, covs = render.cast_rays(tdist, o, d, p1, slope, t_focus)
-  rms = float(grid.gaussian_scale(covs)[0, 0])
-  # r = 1e-3 t on [2, 2.5]: int t^4 = (2.5^5 - 2^5) / 5, int t^2 likewise.
-  want = 1e-3 * np.sqrt((2.5**5 - 32) / 5 / (4 * (2.5**3 - 8) / 3))
-  np.testing.assert_allclose(cross, want, rtol=1e-4)
-  assert rms > 50 * cross
-
-
-@pytest.mark.parametrize(
-  'radius,aperture', [(0.0, 0.0), (1e-3, 0.0), (1e-3, 0.3), (10.0, 1e6)]
-)
-def test_cross_section_scale_finite_gradients(radius, aperture):
-  tdist, _, _, p0, p1, slope, t_focus = _one_ray(radius, aperture, focus=3.0)
-  tdist = jnp.asarray([[2.0, 2.5, 3.0, 3.5]])
-
-  def total(tdist, p1, slope):
-    return jnp.sum(grid.cross_section_scale(tdist, p0, p1, slope, t_focus))
-
-  grads = jax.grad(total, argnums=(0, 1, 2))(tdist, p1, slope)
-  for g in grads:
-    assert np.all(np.isfinite(np.asarray(g)))
-
-
 def test_points_outside_the_box_are_flagged():
   layout = grid.make_layout(2, 10, 2, 4, 8)
   table = jnp.ones((layout.num_entries, 2))
@@ -491,50 +376,3 @@ def test_points_outside_the_box_are_flagged():
   encode = jax.jit(grid.encode, static_argnums=(3, 5))
   _, inside = encode(table, pts, jnp.zeros((2, 1)), layout, jnp.zeros(3), 1.0)
   np.testing.assert_array_equal(np.asarray(inside), [1.0, 0.0])
-
-
-def test_sizing_object_scene_and_ndc():
-  # Cameras on a sphere of radius 4 looking at the origin (Blender layout).
-  dirs = np.random.default_rng(5).normal(size=(20, 3))
-  dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
-  centers = 4 * dirs
-  r0 = 2 / np.sqrt(12) / 100  # 100 px across a unit-focal image
-  sizing = grid.sizing_from_scene(
-    centers, -centers, 2.0, 6.0, r0, 'cone', False, 16, 17
-  )
-  np.testing.assert_allclose(sizing['box_center'], 0, atol=1e-4)
-  np.testing.assert_allclose(sizing['box_half_size'], 2.0, rtol=1e-4)
-  # One cell per pixel spacing (1 / 100 at unit depth) at depth 2.
-  assert sizing['max_resolution'] == int(np.ceil(4 / (2 / 100)))
-  assert 2 ** sizing['log2_table_size'] >= sizing['max_resolution'] ** 2 / 4
-  ndc = grid.sizing_from_scene(
-    centers, -centers, 0.0, 1.0, r0, 'cylinder', True, 16, 14
-  )
-  assert ndc['box_half_size'] == 1.0 and ndc['box_center'] == (0.0, 0.0, 0.0)
-  assert ndc['max_resolution'] == int(np.ceil(2 / (np.sqrt(3) * r0)))
-  assert ndc['log2_table_size'] == 14  # capped
-
-
-@pytest.mark.parametrize(
-  'factor, log2_entries', [(0.25, 12), (1.0, 14), (4.0, 16), (1e-6, 4)]
-)
-def test_table_rule_factor(factor, log2_entries):
-  # 116^2 = 13,456 finest-level face vertices; T is the next power of two
-  # above c times that (at least 16).
-  assert grid.table_entries_for(116, factor) == 2**log2_entries
-  assert grid.table_entries_for(116, factor) >= factor * 116**2
-
-
-def test_sizing_table_factor_and_cap():
-  centers = np.array([[0.0, 0.0, 4.0], [4.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
-  r0 = 2 / np.sqrt(12) / 100
-  args = (centers, -centers, 2.0, 6.0, r0, 'cone', False, 16)
-  small = grid.sizing_from_scene(*args, 30, table_factor=0.25)
-  big = grid.sizing_from_scene(*args, 30, table_factor=4.0)
-  assert small['max_resolution'] == big['max_resolution'] == 200
-  assert small['log2_table_size'] == 14  # 200^2 / 4 = 10,000 -> 2^14
-  assert big['log2_table_size'] == 18  # 4 * 200^2 = 160,000 -> 2^18
-  capped = grid.sizing_from_scene(*args, 17, table_factor=4.0)
-  assert capped['log2_table_size'] == 17
-  with pytest.raises(ValueError, match='table_factor'):
-    grid.sizing_from_scene(*args, 17, table_factor=0.0)

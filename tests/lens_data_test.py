@@ -8,6 +8,7 @@ import jax
 import numpy as np
 import pytest
 
+from nerfocus_jax import batching
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
 from nerfocus_jax import train_utils
@@ -44,7 +45,7 @@ def test_blender_frames_carry_their_lens(tiny_scene, tmp_path):
     jax.random.PRNGKey(0), train, config
   )
   step = train_utils.create_train_step(model, config, lr_fn)
-  data = jax.device_put(train_utils.make_train_data(train, config))
+  data = jax.device_put(batching.make_train_data(train, config))
   indices = np.arange(16 * 16, 16 * 16 + config.batch_size, dtype=np.int32)
   state, stats, _ = step(jax.random.PRNGKey(0), state, data, indices)
   assert np.isfinite(float(stats['loss']))

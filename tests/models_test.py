@@ -10,7 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nerfocus_jax import batching
 from nerfocus_jax import checkpoints
+from nerfocus_jax import cli
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
 from nerfocus_jax import grid
@@ -133,7 +135,7 @@ _GRID_BINDINGS = (
 
 
 def _grid_state(config, dataset, write=True):
-  train_utils.configure_grid(config, dataset, write=write)
+  cli.configure_grid(config, dataset, write=write)
   return train_utils.create_train_state(jax.random.PRNGKey(0), dataset, config)
 
 
@@ -146,7 +148,7 @@ def test_grid_trains_with_a_lens_and_subapertures(debug_config):
   model, state, lr_fn = _grid_state(config, dataset)
   assert 'grid' in state.params
   step = train_utils.create_train_step(model, config, lr_fn)
-  data = jax.device_put(train_utils.make_train_data(dataset, config))
+  data = jax.device_put(batching.make_train_data(dataset, config))
   data = data.replace(
     rays=data.rays.replace(aperture=jnp.full_like(data.rays.aperture, 0.3))
   )
@@ -168,14 +170,12 @@ def test_grid_sizing_recorded_and_reused(debug_config):
   train = datasets.load_dataset('train', config)
   test = datasets.load_dataset('test', config)
   with pytest.raises(configs.ConfigError, match='grid_sizing.json'):
-    train_utils.configure_grid(config, test)
-  sizing = train_utils.configure_grid(config, train, write=True)
-  assert os.path.isfile(
-    os.path.join(config.train_dir, train_utils.GRID_SIZING_FILE)
-  )
+    cli.configure_grid(config, test)
+  sizing = cli.configure_grid(config, train, write=True)
+  assert os.path.isfile(os.path.join(config.train_dir, cli.GRID_SIZING_FILE))
   assert gin.query_parameter('Grid.max_resolution') == sizing['max_resolution']
   # eval.py and render.py load the test split and read the same sizing.
-  again = train_utils.configure_grid(config, test)
+  again = cli.configure_grid(config, test)
   assert again == json.loads(json.dumps(sizing))
   # The checkpoint signature tells the grid from the MLP.
   grid_model, _, _ = train_utils.create_train_state(
@@ -197,11 +197,11 @@ def test_grid_table_factor_binding_sizes_the_table(debug_config):
   for factor in (0.25, 4.0):
     config = debug_config(*bindings, f'Grid.table_factor = {factor}')
     os.makedirs(config.train_dir, exist_ok=True)
-    path = os.path.join(config.train_dir, train_utils.GRID_SIZING_FILE)
+    path = os.path.join(config.train_dir, cli.GRID_SIZING_FILE)
     if os.path.isfile(path):
       os.remove(path)
     train = datasets.load_dataset('train', config)
-    sizes.append(train_utils.configure_grid(config, train, write=True))
+    sizes.append(cli.configure_grid(config, train, write=True))
   assert sizes[0]['max_resolution'] == sizes[1]['max_resolution']
   # 16 times the entries per face vertex: four more bits of table.
   assert sizes[1]['log2_table_size'] == sizes[0]['log2_table_size'] + 4
@@ -322,9 +322,9 @@ def _variant_renders(debug_config, variants, aperture=0.2):
 
 def test_wide_only_multisampling_reads_sharp_batches_at_the_means(debug_config):
   """Grid.multisample_wide_only: a batch of sharp cones (kernel 1, A = 0)
-  renders exactly as the means-only grid, and a batch with a wide cone (a
-  blur kernel's radius scale, or any aperture > 0) exactly as the always
-  multisampled one, with the same parameters and key."""
+  renders as the means-only grid, and a batch with a wide cone (a blur
+  kernel's radius scale, or any aperture > 0) as the always multisampled
+  one, up to float32 rounding, with the same parameters and key."""
   renders = _variant_renders(
     debug_config,
     {
@@ -340,8 +340,13 @@ def test_wide_only_multisampling_reads_sharp_batches_at_the_means(debug_config):
   assert (
     np.abs(renders['means']['lens'] - renders['always']['lens']).max() > 1e-3
   )
-  np.testing.assert_array_equal(
-    renders['wide_only']['sharp'], renders['means']['sharp']
+  # Two differently compiled programs (one with a lax.cond) agree only up
+  # to float32 rounding: a few ulps of colours in [0, 1].
+  np.testing.assert_allclose(
+    renders['wide_only']['sharp'],
+    renders['means']['sharp'],
+    rtol=0,
+    atol=8 * np.finfo(np.float32).eps,
   )
   for batch in ('kernel', 'lens'):
     np.testing.assert_allclose(

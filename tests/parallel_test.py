@@ -20,8 +20,8 @@ IMPORTS = textwrap.dedent(
   """
   import dataclasses, json, sys
   import jax, numpy as np
-  from nerfocus_jax import configs, datasets, learned_focus, parallel
-  from nerfocus_jax import train_utils
+  from nerfocus_jax import batching, configs, datasets, learned_focus, parallel
+  from nerfocus_jax import renderer, train_utils
   """
 )
 
@@ -35,15 +35,15 @@ SHARDED_PART = textwrap.dedent(
     d_count = mesh.devices.size
     full = datasets.load_dataset('train', config)
     part = datasets.load_dataset(
-        'train', config, train_utils.sharded_image_blocks(mesh))
+        'train', config, batching.sharded_image_blocks(mesh))
     for ds in (full, part):
       # Every other image photographed through a lens of unknown focus.
       ds.rays.aperture[ds.image_indices % 2 == 0] = 0.2
     model, state0, lr_fn = train_utils.create_train_state(
         jax.random.PRNGKey(0), full, config, full.num_split_images)
-    sharded = train_utils.make_sharded_train_data(part, config, mesh)
+    sharded = batching.make_sharded_train_data(part, config, mesh)
     replicated = parallel.replicate(
-        mesh, train_utils.make_train_data(full, config))
+        mesh, batching.make_train_data(full, config))
     step_s = train_utils.create_train_step(model, config, lr_fn, mesh)
     step_r = train_utils.create_train_step(model, config, lr_fn)
     host0 = jax.device_get(state0)
@@ -54,7 +54,7 @@ SHARDED_PART = textwrap.dedent(
       state = parallel.replicate(mesh, host0)
       losses = []
       for i in range(10):
-        local = train_utils.sample_sharded_indices(
+        local = batching.sample_sharded_indices(
             sharded, mesh, 0, i, config.batch_size)
         rng = parallel.replicate(mesh, jax.random.PRNGKey(i))
         if name == 'sharded':
@@ -96,7 +96,7 @@ MAIN = textwrap.dedent(
   model, state, lr_fn = train_utils.create_train_state(
       jax.random.PRNGKey(0), train, config)
   state = parallel.replicate(mesh, state)
-  data = parallel.replicate(mesh, train_utils.make_train_data(train, config))
+  data = parallel.replicate(mesh, batching.make_train_data(train, config))
   step = train_utils.create_train_step(model, config, lr_fn)
   losses = []
   for i in range(10):
@@ -105,10 +105,10 @@ MAIN = textwrap.dedent(
     rng = parallel.replicate(mesh, jax.random.PRNGKey(i))
     state, stats, _ = step(rng, state, data, parallel.shard_batch(mesh, idx))
     losses.append(float(stats['loss']))
-  render_fn = train_utils.create_render_fn(model, config)
+  render_fn = renderer.create_render_fn(model, config)
   test = datasets.load_dataset('test', config)
   rays = jax.tree.map(lambda x: x[0], test.rays)
-  out = train_utils.render_image(render_fn, state.params, rays, 100,
+  out = renderer.render_image(render_fn, state.params, rays, 100,
                                  mesh=mesh)
   flat = np.concatenate([np.ravel(x) for x in
                          jax.tree.leaves(jax.device_get(state.params))])

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nerfocus_jax import batching
 from nerfocus_jax import blur
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
@@ -38,7 +39,7 @@ def _reference_weights(masks, size, shape):
   """Float64 loops: is the kernel weight on ignored pixels <= the tolerance?"""
   kernel = blur.make_kernel(size, shape)
   r = size // 2
-  invalid = (masks < train_utils.MASK_THRESHOLD).astype(np.float64)
+  invalid = (masks < batching.MASK_THRESHOLD).astype(np.float64)
   # numpy's 'reflect' is BORDER_REFLECT_101, as the image blur's.
   padded = np.pad(invalid, ((0, 0), (r, r), (r, r)), mode='reflect')
   height, width = masks.shape[1:]
@@ -46,7 +47,7 @@ def _reference_weights(masks, size, shape):
   for i in range(size):
     for j in range(size):
       spill += kernel[i, j] * padded[:, i : i + height, j : j + width]
-  return spill <= train_utils.MASK_BLUR_TOL
+  return spill <= batching.MASK_BLUR_TOL
 
 
 def _erode(valid, footprint):
@@ -64,7 +65,7 @@ def _erode(valid, footprint):
 def test_mask_weights_follow_the_kernel_support(shape):
   masks = _blob_masks(3, 12, 14)
   sizes = (1, 3, 5)
-  weights = train_utils.mask_loss_weights(masks, sizes, shape)
+  weights = batching.mask_loss_weights(masks, sizes, shape)
   assert weights.shape == (3, 3, 12, 14) and weights.dtype == bool
   valid = masks >= 0.5
   np.testing.assert_array_equal(weights[0], valid)
@@ -86,7 +87,7 @@ def test_wide_gaussian_tolerates_negligible_taps():
   # does not.
   masks = np.ones((1, 15, 15), np.float32)
   masks[0, 7, 7] = 0.0
-  weights = train_utils.mask_loss_weights(masks, (7,), 'gaussian')[0, 0]
+  weights = batching.mask_loss_weights(masks, (7,), 'gaussian')[0, 0]
   assert weights[4, 4] and weights[10, 10]
   assert not weights[4, 5] and not weights[7, 7]
 
@@ -101,7 +102,7 @@ def test_train_data_from_a_capture_with_masks(tiny_scene, tmp_path):
     blur_kernel_probs=(0.5, 0.5),
   )
   ds = datasets.load_dataset('train', config)
-  data = train_utils.make_train_data(ds, config)
+  data = batching.make_train_data(ds, config)
   assert data.weights.shape == (2, ds.size * ds.height * ds.width)
   valid = ds.masks >= 0.5
   # The object's alpha: some pixels train, the background does not.
@@ -118,7 +119,7 @@ def test_dataset_without_masks_has_no_weights(debug_config):
   config = debug_config()
   ds = datasets.load_dataset('train', config)
   assert ds.masks is None
-  data = train_utils.make_train_data(ds, config)
+  data = batching.make_train_data(ds, config)
   assert data.weights is None
   rng = np.random.default_rng(0)
   rgb, target = rng.uniform(size=(2, 64, 3)).astype(np.float32)
@@ -137,7 +138,7 @@ def _setup(config, masks=None):
   model, state, lr_fn = train_utils.create_train_state(
     jax.random.PRNGKey(0), ds, config
   )
-  data = train_utils.make_train_data(ds, config)
+  data = batching.make_train_data(ds, config)
   return ds, model, state, lr_fn, data
 
 
@@ -210,7 +211,7 @@ SHARDED_SCRIPT = textwrap.dedent(
   """
   import json, sys
   import jax, numpy as np
-  from nerfocus_jax import configs, datasets, parallel, train_utils
+  from nerfocus_jax import batching, configs, datasets, parallel, train_utils
 
   configs.parse_gin([sys.argv[2]], [], data_dir=sys.argv[1],
                     train_dir='/tmp/unused')
@@ -218,15 +219,15 @@ SHARDED_SCRIPT = textwrap.dedent(
   mesh = parallel.make_mesh()
   full = datasets.load_dataset('train', config)
   part = datasets.load_dataset(
-      'train', config, train_utils.sharded_image_blocks(mesh))
+      'train', config, batching.sharded_image_blocks(mesh))
   masks = np.ones((full.num_split_images, 16, 16), np.float32)
   masks[:, 4:9, 5:12] = 0.0
   masks[::3, :, :6] = 0.0
   full.masks, part.masks = masks, masks[part.image_indices]
   model, state0, lr_fn = train_utils.create_train_state(
       jax.random.PRNGKey(0), full, config)
-  sharded = train_utils.make_sharded_train_data(part, config, mesh)
-  host = train_utils.make_train_data(full, config)
+  sharded = batching.make_sharded_train_data(part, config, mesh)
+  host = batching.make_train_data(full, config)
   replicated = parallel.replicate(mesh, host)
   d_count, pixels = mesh.devices.size, full.height * full.width
   # Block d holds images d, d + D, ...: its weights are those pixels'.
@@ -245,7 +246,7 @@ SHARDED_SCRIPT = textwrap.dedent(
     state = parallel.replicate(mesh, jax.device_get(state0))
     losses = []
     for i in range(3):
-      local = train_utils.sample_sharded_indices(
+      local = batching.sample_sharded_indices(
           sharded, mesh, 0, i, config.batch_size)
       rng = parallel.replicate(mesh, jax.random.PRNGKey(i))
       if name == 'sharded':

@@ -6,7 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nerfocus_jax import batching
+from nerfocus_jax import cli
 from nerfocus_jax import datasets
+from nerfocus_jax import renderer
 from nerfocus_jax import train_utils
 from nerfocus_jax import utils
 
@@ -17,7 +20,7 @@ def _setup(config):
     jax.random.PRNGKey(0), dataset, config
   )
   step = train_utils.create_train_step(model, config, lr_fn)
-  data = jax.device_put(train_utils.make_train_data(dataset, config))
+  data = jax.device_put(batching.make_train_data(dataset, config))
   return dataset, model, state, step, data
 
 
@@ -59,7 +62,7 @@ def test_kernel_draws_follow_probabilities(debug_config):
     'Config.blur_kernel_probs = (0.6, 0.3, 0.1)',
   )
   dataset = datasets.load_dataset('train', config)
-  data = train_utils.make_train_data(dataset, config)
+  data = batching.make_train_data(dataset, config)
   keys = jax.random.split(jax.random.PRNGKey(0), 20000)
   draws = jax.vmap(
     lambda k: jax.random.categorical(k, jnp.asarray(data.kernel_logits))
@@ -82,7 +85,7 @@ def test_kernel_anneal_moves_probabilities(debug_config):
   )
   base = jnp.log(jnp.asarray([0.5, 0.5]))
   for step, p0 in [(0, 0.5), (40, 0.5), (70, 0.75), (100, 1.0), (150, 1.0)]:
-    logits = train_utils.kernel_logits_at(jnp.asarray(step), config, base)
+    logits = batching.kernel_logits_at(jnp.asarray(step), config, base)
     probs = jax.nn.softmax(logits)
     np.testing.assert_allclose(probs, [p0, 1 - p0], atol=1e-6)
   # The jitted step draws only kernel 0 once the anneal is over.
@@ -127,10 +130,10 @@ def test_nonfinite_step_is_skipped(debug_config):
 def test_render_image_chunks_match_one_call(debug_config):
   config = debug_config('Config.render_chunk_size = 100')
   dataset, model, state, _, _ = _setup(config)
-  render_fn = train_utils.create_render_fn(model, config)
+  render_fn = renderer.create_render_fn(model, config)
   rays = jax.tree.map(lambda x: x[0], dataset.rays)
-  chunked = train_utils.render_image(render_fn, state.params, rays, 100)
-  whole = train_utils.render_image(render_fn, state.params, rays, 256)
+  chunked = renderer.render_image(render_fn, state.params, rays, 100)
+  whole = renderer.render_image(render_fn, state.params, rays, 256)
   assert chunked['rgb'].shape == (16, 16, 3)
   np.testing.assert_allclose(chunked['rgb'], whole['rgb'], atol=1e-5)
   assert np.all(np.isfinite(chunked['depth']))
@@ -142,7 +145,7 @@ def test_split_pinhole_rays_render_like_the_ray(debug_config):
   dataset, model, state, _, _ = _setup(config)
   rays = jax.tree.map(lambda x: x[0, :2, :3].reshape(6, -1), dataset.rays)
   rays = rays.replace(aperture=jnp.zeros_like(rays.aperture))
-  split = train_utils.split_rays_aperture(jax.random.PRNGKey(0), rays, 3)
+  split = renderer.split_rays_aperture(jax.random.PRNGKey(0), rays, 3)
   assert split.origins.shape == (6, 3, 3) and split.near.shape == (6, 3, 1)
 
   @jax.jit
@@ -197,7 +200,7 @@ def test_render_image_subapertures_average_the_sub_rays():
     ndc_near=jnp.zeros((*shape, 1)),
     ndc_focal=jnp.zeros((*shape, 1)),
   )
-  out = train_utils.render_image(
+  out = renderer.render_image(
     _moment_render_fn, None, rays, 12, num_sub=num_sub
   )
   rho = np.asarray(aperture[..., 0]) / 2 * np.sqrt((1 - 1 / num_sub) / 2)
@@ -209,10 +212,10 @@ def test_render_image_subapertures_average_the_sub_rays():
     out['acc'], np.sum(origins**2, axis=-1) + rho**2, rtol=1e-5, atol=1e-5
   )
   # Without sub-apertures the mean squared origin has no ring term.
-  plain = train_utils.render_image(_moment_render_fn, None, rays, 12)
+  plain = renderer.render_image(_moment_render_fn, None, rays, 12)
   assert np.all(out['acc'] - plain['acc'] > 0.5 * rho**2)
   # The same key gives the same render (no flicker between frames).
-  again = train_utils.render_image(
+  again = renderer.render_image(
     _moment_render_fn, None, rays, 12, num_sub=num_sub
   )
   np.testing.assert_array_equal(again['acc'], out['acc'])
@@ -222,11 +225,11 @@ def test_render_image_subapertures_of_a_pinhole_match_one_cone(debug_config):
   """With A = 0 the sub-rays are the ray: the model renders the same image."""
   config = debug_config()
   dataset, model, state, _, _ = _setup(config)
-  render_fn = train_utils.create_render_fn(model, config)
+  render_fn = renderer.create_render_fn(model, config)
   rays = jax.tree.map(lambda x: x[0], dataset.rays)
   rays = rays.replace(aperture=jnp.zeros_like(rays.aperture))
-  one = train_utils.render_image(render_fn, state.params, rays, 96)
-  many = train_utils.render_image(render_fn, state.params, rays, 96, num_sub=3)
+  one = renderer.render_image(render_fn, state.params, rays, 96)
+  many = renderer.render_image(render_fn, state.params, rays, 96, num_sub=3)
   np.testing.assert_allclose(many['rgb'], one['rgb'], atol=1e-5)
   np.testing.assert_allclose(many['acc'], one['acc'], atol=1e-5)
 
@@ -251,9 +254,9 @@ def test_step_with_subapertures_trains(debug_config):
 def test_configure_grid_only_acts_for_a_scene_sized_grid(debug_config):
   config = debug_config()
   dataset = datasets.load_dataset('train', config)
-  assert train_utils.configure_grid(config, dataset, write=True) is None
+  assert cli.configure_grid(config, dataset, write=True) is None
   config = debug_config("Model.encoding = 'grid'", 'Grid.scene_sized = False')
-  assert train_utils.configure_grid(config, dataset, write=True) is None
+  assert cli.configure_grid(config, dataset, write=True) is None
   assert not os.path.exists(
-    os.path.join(config.train_dir, train_utils.GRID_SIZING_FILE)
+    os.path.join(config.train_dir, cli.GRID_SIZING_FILE)
   )

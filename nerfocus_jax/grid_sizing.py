@@ -1,0 +1,185 @@
+"""Sizing a hash grid by the scene: its box, finest resolution and table.
+
+The rule, from explicit scene quantities (no gin, no files):
+* box. NDC: the NDC cube [-1, 1]^3. Metric (object scenes, cameras facing
+  inward): centred on the point nearest all optical axes (least squares),
+  half side max_i |c_i - centre| - near: nothing lies nearer than `near` to
+  a camera, so content towards a camera is at most that far from the
+  centre. If that is not positive (cameras not around the content), the
+  half side is max_i |c_i - centre| + far, the reach of every ray.
+* finest resolution: one cell per pixel spacing at the nearest depth in the
+  box. The pixel spacing is sqrt(3) times mip-NeRF's base radius
+  (r0 = dx 2 / sqrt(12)); at depth t_min = max(near, the nearest camera's
+  distance to the box) a cone's spacing is sqrt(3) r0 t_min (a cylinder's,
+  in NDC, sqrt(3) r0). So n_max = ceil(2 h / spacing), at least
+  min_resolution: finer cells are never seen by a training pixel.
+* table: T = 2^ceil(log2(c n_max^2)), at most 2^max_log2_table_size. A
+  surface crossing the box touches about n_max^2 vertices of the finest
+  level per box-face area; the table holds c entries per such vertex
+  (c = table_factor; the coarser, dense levels resolve the remaining
+  collisions, as in Instant-NGP). The cap bounds memory and, on a CPU, the
+  step's time. The defaults (c = 4, cap 2^15) were chosen on the validation
+  set: docs/experiments.md, 'The table-size rule'.
+"""
+
+import math as pymath
+from typing import Any
+
+import numpy as np
+
+from nerfocus_jax import cones
+
+# The Grid settings a sizing binds (models.Grid attributes).
+SIZED_KEYS = (
+  'box_center',
+  'box_half_size',
+  'max_resolution',
+  'log2_table_size',
+)
+
+
+def table_entries_for(max_resolution: int, table_factor: float = 4.0) -> int:
+  """The table-size rule: T = the power of two >= c n_max^2.
+
+  Args:
+    max_resolution: n_max, the finest level's cells per box side.
+    table_factor: c, table entries per finest-level vertex of a box face.
+
+  Returns:
+    T, at least 16.
+  """
+  if not table_factor > 0:
+    raise ValueError(f'grid table_factor must be > 0, got {table_factor}')
+  wanted = max(table_factor * max_resolution**2, 1)
+  return 2 ** max(4, pymath.ceil(pymath.log2(wanted)))
+
+
+def axes_meeting_point(
+  camera_centers: np.ndarray, camera_axes: np.ndarray
+) -> np.ndarray:
+  """The point nearest all optical axes, in the least-squares sense.
+
+  Args:
+    camera_centers: [N, 3] camera positions.
+    camera_axes: [N, 3] optical axes (any length).
+
+  Returns:
+    [3] float64 point.
+  """
+  centers = np.asarray(camera_centers, np.float64).reshape(-1, 3)
+  axes = np.asarray(camera_axes, np.float64).reshape(-1, 3)
+  axes = axes / np.linalg.norm(axes, axis=-1, keepdims=True)
+  # sum_i (I - a a^T)(x - c_i) = 0; the small ridge keeps parallel axes (a
+  # single view) solvable.
+  proj = np.eye(3) - axes[:, :, None] * axes[:, None, :]
+  lhs = proj.sum(0) + 1e-6 * np.eye(3)
+  rhs = np.einsum('nij,nj->i', proj, centers)
+  return np.linalg.solve(lhs, rhs)
+
+
+def metric_box(
+  camera_centers: np.ndarray,
+  camera_axes: np.ndarray,
+  near: float,
+  far: float,
+) -> tuple[np.ndarray, float, float]:
+  """The box of a metric scene and the nearest depth in it (rule above).
+
+  Args:
+    camera_centers: [N, 3] camera positions.
+    camera_axes: [N, 3] optical axes (any length).
+    near: near bound on depth.
+    far: far bound on depth.
+
+  Returns:
+    centre [3], half side and t_min, the nearest camera's distance to the
+    (axis-aligned) box but at least near.
+  """
+  centers = np.asarray(camera_centers, np.float64).reshape(-1, 3)
+  center = axes_meeting_point(centers, camera_axes)
+  dist = np.linalg.norm(centers - center, axis=-1)
+  half = float(dist.max() - near)
+  if half <= 0:
+    half = float(dist.max() + far)
+  # Distance from each camera to the box, 0 inside it.
+  outside = np.maximum(np.abs(centers - center) - half, 0.0)
+  t_min = max(near, float(np.linalg.norm(outside, axis=-1).min()))
+  return center, half, t_min
+
+
+def sizing_from_scene(
+  camera_centers: np.ndarray,
+  camera_axes: np.ndarray,
+  near: float,
+  far: float,
+  min_radius: float,
+  ray_shape: str,
+  use_ndc: bool,
+  min_resolution: int,
+  max_log2_table_size: int,
+  table_factor: float = 4.0,
+) -> dict[str, Any]:
+  """Sizes a grid by the scene (the module docstring states the rule).
+
+  Args:
+    camera_centers: [N, 3] camera positions (metric scenes).
+    camera_axes: [N, 3] optical axes (the viewing direction, any length).
+    near: near bound on depth.
+    far: far bound on depth.
+    min_radius: the smallest base radius r0 of the rays (NDC or metric).
+    ray_shape: 'cone' or 'cylinder'.
+    use_ndc: the rays are in NDC.
+    min_resolution: the coarsest level's resolution.
+    max_log2_table_size: the cap on log2 T.
+    table_factor: c, table entries per finest-level vertex of a box face.
+
+  Returns:
+    A dict with box_center (a tuple), box_half_size, max_resolution,
+    log2_table_size (SIZED_KEYS), and for the log the table_factor and the
+    intermediate t_min and cell (the finest cell's side).
+  """
+  if ray_shape not in cones.RAY_SHAPES:
+    raise ValueError(
+      f'ray_shape must be one of {cones.RAY_SHAPES}, got {ray_shape!r}'
+    )
+  if min_radius <= 0:
+    raise ValueError(f'grid sizing needs a pixel radius > 0, got {min_radius}')
+  if use_ndc:
+    center, half, t_min = np.zeros(3), 1.0, 1.0
+  else:
+    center, half, t_min = metric_box(camera_centers, camera_axes, near, far)
+  if ray_shape == 'cylinder':
+    t_min = 1.0
+  cell = np.sqrt(3) * min_radius * t_min
+  # (The relative 1e-9 keeps float noise from adding a level's cell.)
+  max_res = max(min_resolution, int(np.ceil(2 * half / cell * (1 - 1e-9))))
+  log2_t = int(np.log2(table_entries_for(max_res, table_factor)))
+  return {
+    'box_center': tuple(float(c) for c in center),
+    'box_half_size': float(half),
+    'max_resolution': int(max_res),
+    'log2_table_size': int(min(log2_t, max_log2_table_size)),
+    'table_factor': float(table_factor),
+    't_min': float(t_min),
+    'cell': float(cell),
+  }
+
+
+def sizing_bindings(sizing: dict[str, Any]) -> dict[str, Any]:
+  """The gin bindings ('Grid.KEY': value) of a sizing's SIZED_KEYS."""
+  return {
+    f'Grid.{key}': tuple(sizing[key]) if key == 'box_center' else sizing[key]
+    for key in SIZED_KEYS
+  }
+
+
+def describe(sizing: dict[str, Any]) -> str:
+  """One line for the log: the box, the finest cell and the table."""
+  return (
+    'box centre '
+    f'({", ".join(f"{c:.3g}" for c in sizing["box_center"])}), half side '
+    f'{sizing["box_half_size"]:.4g}; finest cell '
+    f'{sizing.get("cell", float("nan")):.3g} at depth '
+    f'{sizing.get("t_min", float("nan")):.3g} -> max resolution '
+    f'{sizing["max_resolution"]}; table 2^{sizing["log2_table_size"]}'
+  )

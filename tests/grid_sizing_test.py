@@ -1,0 +1,53 @@
+"""Tests for grid_sizing.py: the grid's box, finest resolution and table."""
+
+import numpy as np
+import pytest
+
+from nerfocus_jax import grid_sizing
+
+
+def test_sizing_object_scene_and_ndc():
+  # Cameras on a sphere of radius 4 looking at the origin (Blender layout).
+  dirs = np.random.default_rng(5).normal(size=(20, 3))
+  dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+  centers = 4 * dirs
+  r0 = 2 / np.sqrt(12) / 100  # 100 px across a unit-focal image
+  sizing = grid_sizing.sizing_from_scene(
+    centers, -centers, 2.0, 6.0, r0, 'cone', False, 16, 17
+  )
+  np.testing.assert_allclose(sizing['box_center'], 0, atol=1e-4)
+  np.testing.assert_allclose(sizing['box_half_size'], 2.0, rtol=1e-4)
+  # One cell per pixel spacing (1 / 100 at unit depth) at depth 2.
+  assert sizing['max_resolution'] == int(np.ceil(4 / (2 / 100)))
+  assert 2 ** sizing['log2_table_size'] >= sizing['max_resolution'] ** 2 / 4
+  ndc = grid_sizing.sizing_from_scene(
+    centers, -centers, 0.0, 1.0, r0, 'cylinder', True, 16, 14
+  )
+  assert ndc['box_half_size'] == 1.0 and ndc['box_center'] == (0.0, 0.0, 0.0)
+  assert ndc['max_resolution'] == int(np.ceil(2 / (np.sqrt(3) * r0)))
+  assert ndc['log2_table_size'] == 14  # capped
+
+
+@pytest.mark.parametrize(
+  'factor, log2_entries', [(0.25, 12), (1.0, 14), (4.0, 16), (1e-6, 4)]
+)
+def test_table_rule_factor(factor, log2_entries):
+  # 116^2 = 13,456 finest-level face vertices; T is the next power of two
+  # above c times that (at least 16).
+  assert grid_sizing.table_entries_for(116, factor) == 2**log2_entries
+  assert grid_sizing.table_entries_for(116, factor) >= factor * 116**2
+
+
+def test_sizing_table_factor_and_cap():
+  centers = np.array([[0.0, 0.0, 4.0], [4.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
+  r0 = 2 / np.sqrt(12) / 100
+  args = (centers, -centers, 2.0, 6.0, r0, 'cone', False, 16)
+  small = grid_sizing.sizing_from_scene(*args, 30, table_factor=0.25)
+  big = grid_sizing.sizing_from_scene(*args, 30, table_factor=4.0)
+  assert small['max_resolution'] == big['max_resolution'] == 200
+  assert small['log2_table_size'] == 14  # 200^2 / 4 = 10,000 -> 2^14
+  assert big['log2_table_size'] == 18  # 4 * 200^2 = 160,000 -> 2^18
+  capped = grid_sizing.sizing_from_scene(*args, 17, table_factor=4.0)
+  assert capped['log2_table_size'] == 17
+  with pytest.raises(ValueError, match='table_factor'):
+    grid_sizing.sizing_from_scene(*args, 17, table_factor=0.0)
