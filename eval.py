@@ -1,11 +1,16 @@
-"""Evaluates a trained model: PSNR and SSIM at A = 0, and against defocus GT.
+"""Evaluates a trained model: PSNR, SSIM, LPIPS at A = 0 and on defocus GT.
 
   python eval.py --gin_configs=... --data_dir=DIR --train_dir=DIR [--defocus]
+    [--lpips_net=alex|vgg] [--nolpips]
 
 With --gin_bindings='Config.render_subapertures = 4' each defocus frame's
 pixel is the mean of 4 sub-aperture cones (brute-force aperture sampling,
 4x the render time; metric scenes only); the A = 0 test split always uses
 one cone.
+
+LPIPS is the reference v0.1 metric (nerfocus_jax/lpips.py), AlexNet unless
+--lpips_net=vgg; --nolpips skips it, and images smaller than the net accepts
+(31 pixels a side for AlexNet, 16 for VGG) are scored without it.
 
 Writes TRAIN_DIR/eval/metrics.json and the renders as PNG under
 TRAIN_DIR/eval/step_N/.
@@ -26,6 +31,7 @@ from nerfocus_jax import cli
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
 from nerfocus_jax import image
+from nerfocus_jax import lpips
 from nerfocus_jax import models
 from nerfocus_jax import parallel
 from nerfocus_jax import renderer
@@ -36,6 +42,12 @@ configs.define_common_flags()
 cli.define_distributed_flags()
 flags.DEFINE_bool(
   'defocus', False, 'Also render and score the defocus ground truth.'
+)
+flags.DEFINE_bool(
+  'lpips', True, 'Score LPIPS beside PSNR and SSIM (--nolpips skips it).'
+)
+flags.DEFINE_enum(
+  'lpips_net', 'alex', lpips.NETS, 'LPIPS backbone: AlexNet (the usual) or VGG.'
 )
 FLAGS = flags.FLAGS
 
@@ -54,14 +66,18 @@ def score_images(
   desc,
   mesh,
   num_sub=1,
+  lpips_fn=None,
 ):
   """Renders every image of rays [M, H, W] and scores it against targets.
 
   num_sub > 1 renders each pixel as the mean of that many sub-aperture
   cones (renderer.render_image).
 
+  lpips_fn(rgb, target) -> LPIPS, when given, adds 'lpips' and the seconds
+  it took ('lpips_seconds') to each image's dict.
+
   Returns:
-    A list of per-image dicts (name, psnr, ssim, seconds).
+    A list of per-image dicts (name, psnr, ssim, [lpips,] seconds).
   """
   os.makedirs(out_dir, exist_ok=True)
   results = []
@@ -79,9 +95,13 @@ def score_images(
     rgb = np.clip(out['rgb'], 0, 1)
     psnr = float(image.compute_psnr(rgb, targets[i]))
     ssim = float(_SSIM_FN(rgb, targets[i]))
-    results.append(
-      {'name': names[i], 'psnr': psnr, 'ssim': ssim, 'seconds': seconds}
-    )
+    result = {'name': names[i], 'psnr': psnr, 'ssim': ssim}
+    if lpips_fn is not None:
+      start = time.time()
+      result['lpips'] = float(lpips_fn(rgb, targets[i]))
+      result['lpips_seconds'] = time.time() - start
+    result['seconds'] = seconds
+    results.append(result)
     if jax.process_index() != 0:
       continue  # Every process renders every image; process 0 writes.
     stem = os.path.splitext(names[i])[0]
@@ -95,18 +115,24 @@ def score_images(
   return results
 
 
+def _metric_keys(per_image):
+  """psnr, ssim, and lpips where it was scored."""
+  return ('psnr', 'ssim') + (('lpips',) if 'lpips' in per_image[0] else ())
+
+
 def summarise(per_image):
-  """Mean PSNR and SSIM over per-image results."""
-  return {
-    'psnr': float(np.mean([r['psnr'] for r in per_image])),
-    'ssim': float(np.mean([r['ssim'] for r in per_image])),
-    'per_image': per_image,
+  """Mean PSNR, SSIM (and LPIPS, if scored) over per-image results."""
+  summary = {
+    k: float(np.mean([r[k] for r in per_image]))
+    for k in _metric_keys(per_image)
   }
+  summary['per_image'] = per_image
+  return summary
 
 
 def print_table(title, per_image, extra_keys=()):
   """Prints per-image metrics and the mean as a plain-text table."""
-  keys = ('psnr', 'ssim') + tuple(extra_keys)
+  keys = _metric_keys(per_image) + tuple(extra_keys)
   width = max([len(r['name']) for r in per_image] + [8])
   header = f'{"image":<{width}}  ' + '  '.join(f'{k:>10}' for k in keys)
   print(f'\n{title}\n{header}\n{"-" * len(header)}')
@@ -115,6 +141,32 @@ def print_table(title, per_image, extra_keys=()):
     print(f'{r["name"]:<{width}}  {cells}')
   mean = '  '.join(f'{np.mean([r[k] for r in per_image]):>10.4f}' for k in keys)
   print(f'{"mean":<{width}}  {mean}')
+
+
+def make_lpips_fn(image_hw):
+  """The LPIPS scorer eval.py's flags ask for, or None and why not.
+
+  Args:
+    image_hw: (height, width) of the test images, pixels.
+
+  Returns:
+    (fn, note): fn(rgb, target) -> LPIPS for [H, W, 3] images in [0, 1] (one
+    compiled program, params as an argument so the weights are not baked
+    into it), or None with a note saying why LPIPS is skipped.
+  """
+  if not FLAGS.lpips:
+    return None, '--nolpips'
+  net = FLAGS.lpips_net
+  if min(image_hw) < lpips.min_image_size(net):
+    note = (
+      f'images {image_hw[0]} x {image_hw[1]} are smaller than LPIPS ({net}) '
+      f'accepts ({lpips.min_image_size(net)} pixels a side)'
+    )
+    print(f'note: {note}; scoring PSNR and SSIM only', file=sys.stderr)
+    return None, note
+  lpips_params = lpips.load_params(net)
+  fn = jax.jit(lpips.compute_lpips, static_argnames='net')
+  return (lambda rgb, target: fn(lpips_params, rgb, target, net=net)), None
 
 
 @cli.exit_on_user_error('eval.py')
@@ -133,6 +185,7 @@ def main(argv):
   model, params, step = cli.load_trained_model(config, test, mesh)
   render_fn = renderer.create_render_fn(model, config)
   eval_dir = os.path.join(config.train_dir, 'eval')
+  lpips_fn, lpips_note = make_lpips_fn(test.images.shape[-3:-1])
 
   count = test.size
   if config.test_max_images > 0:
@@ -148,12 +201,22 @@ def main(argv):
     os.path.join(eval_dir, f'step_{step}'),
     'test (A = 0)',
     mesh,
+    lpips_fn=lpips_fn,
   )
   metrics = {'step': step, 'num_params': models.num_params(params)}
   metrics.update(summarise(per_image))
   metrics['seconds_per_image'] = float(
     np.mean([r['seconds'] for r in per_image])
   )
+  # Which LPIPS: the net, or None with the reason it was not scored.
+  metrics['lpips_net'] = FLAGS.lpips_net if lpips_fn is not None else None
+  if lpips_fn is not None:
+    metrics['lpips_version'] = lpips.VERSION
+    metrics['lpips_seconds_per_image'] = float(
+      np.mean([r['lpips_seconds'] for r in per_image])
+    )
+  else:
+    metrics['lpips_skipped'] = lpips_note
   print_table(f'test split at A = 0, step {step}', per_image)
 
   if defocus is not None:
@@ -170,6 +233,7 @@ def main(argv):
       desc,
       mesh,
       num_sub,
+      lpips_fn=lpips_fn,
     )
     for r, aperture, focus in zip(
       per_frame, defocus.apertures_file, defocus.focus_dists_file, strict=True

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -99,6 +100,9 @@ def test_eval_writes_metrics(trained):
   assert metrics['num_params'] > 0
   assert np.isfinite(metrics['psnr']) and 0 < metrics['ssim'] <= 1
   assert [r['name'] for r in metrics['per_image']] == ['r_0.png', 'r_1.png']
+  # 16-pixel images are below AlexNet LPIPS's 31: scored without it.
+  assert metrics['lpips_net'] is None and 'smaller' in metrics['lpips_skipped']
+  assert 'lpips' not in metrics['per_image'][0]
   defocus = metrics['defocus']['per_image']
   assert len(defocus) == 2
   assert defocus[0]['aperture'] == pytest.approx(0.1)
@@ -125,6 +129,23 @@ def test_eval_defocus_with_subapertures(trained):
   # A = 0 renders one cone per pixel either way; the defocus frames differ.
   assert metrics['psnr'] == pytest.approx(plain['psnr'], abs=1e-4)
   assert metrics['defocus']['psnr'] != plain['defocus']['psnr']
+
+
+def test_eval_scores_lpips(trained, tmp_path):
+  """LPIPS in the table and metrics.json (VGG, which takes 16 pixels)."""
+  scene, straight, _ = trained
+  train_dir = str(tmp_path / 'run')
+  shutil.copytree(straight, train_dir, ignore=shutil.ignore_patterns('eval'))
+  proc = run_tool(
+    'eval.py', *common(scene, train_dir), '--defocus', '--lpips_net=vgg'
+  )
+  assert 'lpips' in proc.stdout
+  metrics = json.load(open(os.path.join(train_dir, 'eval', 'metrics.json')))
+  assert metrics['lpips_net'] == 'vgg' and metrics['lpips_version'] == '0.1'
+  for scores in (metrics, metrics['defocus']):
+    values = [r['lpips'] for r in scores['per_image']]
+    assert all(0 < v < 2 for v in values)
+    assert scores['lpips'] == pytest.approx(np.mean(values))
 
 
 @pytest.mark.parametrize(
