@@ -119,7 +119,7 @@ class Grid(nn.Module):
     multisample_wide_only: multisample only batches that hold a wide cone
       (a P-training kernel wider than one pixel, or a lens with aperture
       > 0) and read the sharp ones at the frustum means; a lax.cond picks
-      one branch per batch, so sharp steps cost what grid_means.gin's do.
+      one branch per batch, so sharp steps cost what the means-only reads do.
     scale_mult: each multisample's standard deviation as a fraction of its
       distance from the axis (Zip-NeRF's unscented_scale_mult).
     init_range: the table starts uniform in [-init_range, init_range].

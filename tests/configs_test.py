@@ -2,6 +2,7 @@
 
 import glob
 import os
+import re
 
 import gin
 import pytest
@@ -28,6 +29,24 @@ def test_every_gin_file_parses(path):
   assert config.max_steps > 0
   model = models.Model()
   assert model.num_samples
+
+
+def _includes(path):
+  """The files a gin file includes, as repository paths."""
+  with open(path) as f:
+    found = re.findall(r"^include\s+'([^']+)'", f.read(), re.MULTILINE)
+  return [os.path.join(configs.REPO_DIR, p) for p in found]
+
+
+@pytest.mark.parametrize(
+  'path', GIN_FILES, ids=lambda p: os.path.relpath(p, configs.REPO_DIR)
+)
+def test_configs_are_one_include_deep(path):
+  """A config includes only files that include nothing: a reader sees every
+  setting of demo.gin in the files it names."""
+  for included in _includes(path):
+    assert os.path.isfile(included), included
+    assert not _includes(included), f'{included} includes more files'
 
 
 def test_defaults_use_demo():
