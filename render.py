@@ -4,7 +4,7 @@
     --mode=focus_sweep|aperture_sweep|path [--pose_index=0 | --all_poses]
 
 Lens values on the command line and in keyframe files are metric, in the
-units of the scene's files (shared/LENS_AND_DATA.md). The aperture is a
+units of the scene's files (docs/conventions.md). The aperture is a
 diameter (--aperture) or an f-number with a focal length (--fstop,
 --focal_length). Writes TRAIN_DIR/render/<name>.mp4, the PNG frames in
 TRAIN_DIR/render/<name>/ and the per-frame lens in <name>/lens.json.

@@ -1,6 +1,6 @@
 """Cameras: pixels to rays, pixel-footprint radii, NDC and render paths.
 
-Conventions (shared/LENS_AND_DATA.md): camera-to-world matrices follow the
+Conventions (docs/conventions.md): camera-to-world matrices follow the
 NeRF/Blender convention (the camera looks down -z, +y is up, +x is right), and
 ray directions are NOT normalised: a pixel's camera-space direction is
 ((x + 0.5 - cx) / fx, -(y + 0.5 - cy) / fy, -1) at the pixel centre, so the

@@ -26,7 +26,7 @@ class ConfigError(ValueError):
 class Config:
   """Everything a run needs besides the model's own hyperparameters.
 
-  Lens quantities are in world units (see shared/LENS_AND_DATA.md); blur kernel
+  Lens quantities are in world units (see docs/conventions.md); blur kernel
   sizes are in pixels.
   """
 

@@ -1,6 +1,6 @@
 """The thin lens: circle of confusion, the defocus bicone and blur scales.
 
-Units follow shared/LENS_AND_DATA.md: the aperture A is a DIAMETER and the
+Units follow docs/conventions.md: the aperture A is a DIAMETER and the
 focus distance l a depth along the optical axis, both in world units; ray
 directions are unnormalised so the ray parameter t is that depth.
 

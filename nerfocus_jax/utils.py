@@ -19,7 +19,7 @@ class Rays:
 
   Directions are not normalised: in camera space a pixel's direction is
   ((x - cx) / fx, -(y - cy) / fy, -1), so the ray parameter t is the depth
-  along the optical axis (shared/LENS_AND_DATA.md). In NDC the same holds for
+  along the optical axis (docs/conventions.md). In NDC the same holds for
   the NDC ray parameter; lens values stay metric and are converted internally.
 
   Attributes:

@@ -1,7 +1,7 @@
 """The interactive viewer's logic, without a browser.
 
 Camera conversion between viser (OpenCV camera frame: +z forward, +y down)
-and the project's camera-to-world matrices (shared/LENS_AND_DATA.md: the
+and the project's camera-to-world matrices (docs/conventions.md: the
 camera looks down -z, +y up), resolution levels of the progressive render,
 rendering a view in fixed-size chunks that a newer request cancels, focus
 from a clicked pixel, and keyframe files that `render.py --keyframes`
@@ -251,7 +251,7 @@ def default_lens(depth: np.ndarray, focal_px: float) -> tuple[float, float]:
     return 0.0, 1.0
   lo, hi = (float(v) for v in np.percentile(values, [2, 98]))
   focus = 0.5 * (lo + hi)
-  # CoC at depth z (LENS_AND_DATA.md): A |l - z| / l * f / z pixels.
+  # CoC at depth z (docs/conventions.md): A |l - z| / l * f / z pixels.
   spread = max(focus - lo, 1e-6 * focus)
   aperture = DEFAULT_NEAR_COC_PX * focus * lo / (focal_px * spread)
   return aperture, focus

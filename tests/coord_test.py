@@ -41,5 +41,3 @@ def test_large_inputs_are_finite():
   assert np.all(np.isfinite(coord.pos_enc(x, 0, 16)))
   ipe = coord.integrated_pos_enc(x, jnp.ones_like(x), 0, 16)
   assert np.all(np.isfinite(ipe))
-
-

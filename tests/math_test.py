@@ -37,5 +37,3 @@ def test_learning_rate_decay_endpoints():
   np.testing.assert_allclose(lr(100), 1e-4, rtol=1e-5)
   delayed = math.learning_rate_decay(0, 1e-2, 1e-4, 100, 10, 0.1)
   np.testing.assert_allclose(delayed, 1e-3, rtol=1e-5)
-
-

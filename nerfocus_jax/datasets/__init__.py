@@ -1,6 +1,6 @@
 """Scene loaders, one module per layout, and the defocus ground truth.
 
-Conventions and file layouts are fixed by shared/LENS_AND_DATA.md. base.py
+Conventions and file layouts are fixed by docs/conventions.md. base.py
 holds what every layout shares (DataError, image I/O, make_rays, Dataset,
 DefocusSet); capture.py what the two capture layouts share (per-image
 cameras, the hold-out split, bounds, render path); blender.py, llff.py,

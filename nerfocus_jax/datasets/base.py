@@ -1,6 +1,6 @@
 """The shared base of the scene loaders: errors, image I/O, rays, Dataset.
 
-Conventions and file layouts are fixed by shared/LENS_AND_DATA.md. A loader
+Conventions and file layouts are fixed by docs/conventions.md. A loader
 (one module per layout in this package) returns one Dataset holding the
 split's images, cameras and full-image rays (unnormalised directions, so t is
 depth), and for the train split the whole P-training kernel bank

@@ -1,7 +1,7 @@
 """The Blender (NeRF-synthetic) layout: transforms_{split}.json, RGBA images.
 
 Also the layout's defocus ground truth, transforms_test_defocus.json and
-test_defocus/ (shared/LENS_AND_DATA.md).
+test_defocus/ (docs/conventions.md).
 """
 
 from collections.abc import Callable

@@ -2,7 +2,7 @@
 
 mip-NeRF's processing (rotate, rescale, recentre), optional NDC, the optional
 lens.json of training lenses and the defocus.json ground truth
-(shared/LENS_AND_DATA.md).
+(docs/conventions.md).
 """
 
 import dataclasses

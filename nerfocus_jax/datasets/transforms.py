@@ -18,7 +18,7 @@ on each frame (a frame's own value wins). Each frame has "file_path"
 camera-to-world "transform_matrix" in the OpenGL/NeRF convention (camera
 looks down -z, +y up: nerfstudio's and instant-ngp's convention, as the
 Blender layout's), optionally "mask_path" (0 = pixel to ignore) and the
-"lens" record of shared/LENS_AND_DATA.md ({"aperture": A,
+"lens" record of docs/conventions.md ({"aperture": A,
 "focus_distance": l}, metric, training through that lens as in the Blender
 layout).
 
