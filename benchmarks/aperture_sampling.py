@@ -13,9 +13,10 @@ whole disk's) and averages the K sub-cones' colours, at K times the rays.
 For each config this renders the thin-lens ground-truth frames of the
 validation set's metric scenes with K = 1 (the plain composite cone,
 eval.py's render), 4 and 16 from the runs benchmarks/unseen_scenes.py
-trained into --work_dir (the same names and overlays), and reports the
+trained into --work_dir (the same config names: common.CONFIGS or
+NAME=a.gin+b.gin, the default config plus those overlays), and reports the
 PSNR and SSIM against the path-traced frames, the PSNR per circle-of-
-confusion band (unseen_scenes.COC_BANDS) and the render seconds, with each
+confusion band (scoring.COC_BANDS) and the render seconds, with each
 K's seconds over K = 1's from the same run. Forward-facing scenes are
 skipped: their rays are in NDC, where lens.split_aperture does not apply
 (Config.train_subapertures and render_subapertures reject NDC for the same
@@ -23,7 +24,7 @@ reason). K > 1 renders as eval.py and render.py do with
 Config.render_subapertures = K (renderer.render_image). K = 16 costs
 16 times the render: --frame_stride=N scores every N-th frame only (the
 frames cycle through 3 lens settings per view, so take N prime to 3).
-Writes benchmarks/results/NAME.json.
+Writes benchmarks/results/aperture_sampling/NAME.json.
 """
 
 import argparse
@@ -37,14 +38,15 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
-import unseen_scenes  # noqa: E402
+import scoring  # noqa: E402
 
 from nerfocus_jax import cli  # noqa: E402
 from nerfocus_jax import configs  # noqa: E402
 from nerfocus_jax import image  # noqa: E402
 from nerfocus_jax import models  # noqa: E402
 from nerfocus_jax import renderer  # noqa: E402
-from nerfocus_jax import utils  # noqa: E402
+
+BENCHMARK = 'aperture_sampling'
 
 
 def render_frames(render_fn, params, rays, num_sub, chunk, seed):
@@ -63,10 +65,10 @@ def render_frames(render_fn, params, rays, num_sub, chunk, seed):
   return np.clip(np.stack(frames), 0.0, 1.0)
 
 
-def measure(name, overlays, scene, ks, args) -> dict | None:
+def measure(name, bench_config, scene, ks, args) -> dict | None:
   """Renders one trained run's defocus frames for every K and scores them."""
   data_dir = os.path.join(args.data_root, scene)
-  layout = unseen_scenes.scene_layout(data_dir)
+  layout = common.scene_layout(data_dir)
   train_dir = os.path.join(args.work_dir, f'{name}_{scene}')
   if not common.has_checkpoint(train_dir):
     print(
@@ -76,15 +78,16 @@ def measure(name, overlays, scene, ks, args) -> dict | None:
       file=sys.stderr,
     )
     return None
-  gin_files = unseen_scenes.gin_files_of(layout, overlays)
-  test, defocus = unseen_scenes.load_scene(gin_files, data_dir, train_dir)
+  test, defocus = scoring.load_scene(
+    bench_config.gin_files(layout), data_dir, train_dir, bench_config.bindings
+  )
   config = configs.load_config()
   if config.use_ndc:
     print(f'{scene}: NDC rays; aperture splitting needs metric rays. Skipped.')
     return None
   model, params, step = cli.load_trained_model(config, test)
   render_fn = renderer.create_render_fn(model, config)
-  coc = unseen_scenes.coc_maps(test, defocus, data_dir)
+  coc = scoring.coc_maps(test, defocus, data_dir)
   keep = np.arange(0, len(defocus.names), args.frame_stride)
   coc = coc[keep]
   truths = defocus.images[keep]
@@ -131,7 +134,7 @@ def measure(name, overlays, scene, ks, args) -> dict | None:
       'psnr': float(np.mean(psnr)),
       'ssim': float(np.mean(ssim)),
     }
-    row.update(unseen_scenes.coc_band_scores(frames, truths, coc))
+    row.update(scoring.coc_band_scores(frames, truths, coc))
     out['k'][str(k)] = row
     print(
       f'  {name} {scene} K={k}: {row["psnr"]:.2f} dB (bands '
@@ -166,7 +169,9 @@ def summarise(results, ks) -> dict:
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-  parser.add_argument('--configs', default='default,ipe')
+  parser.add_argument(
+    '--configs', default='default,ipe', help=common.CONFIGS_HELP
+  )
   parser.add_argument('--ks', default='1,4,16')
   parser.add_argument('--scenes', default='object_1,object_2')
   parser.add_argument(
@@ -175,7 +180,11 @@ def main():
   parser.add_argument('--work_dir', default='/tmp/nerfocus_unseen')
   parser.add_argument('--seed', type=int, default=0)
   parser.add_argument('--frame_stride', type=int, default=1)
-  parser.add_argument('--name', default='aperture_sampling')
+  parser.add_argument(
+    '--name',
+    default=BENCHMARK,
+    help=f'The results file: benchmarks/results/{BENCHMARK}/NAME.json.',
+  )
   args = parser.parse_args()
   os.chdir(common.REPO)
   ks = [int(k) for k in args.ks.split(',')]
@@ -183,28 +192,25 @@ def main():
     raise SystemExit(f'--ks must be >= 1, got {args.ks}')
   if args.frame_stride < 1:
     raise SystemExit(f'--frame_stride must be >= 1, got {args.frame_stride}')
-  config_files = unseen_scenes.parse_configs(args.configs)
+  config_files = common.parse_configs(args.configs)
   report = {
-    'command': 'python benchmarks/aperture_sampling.py '
-    + ' '.join(sys.argv[1:]),
-    'machine': common.machine(in_process=True),
     'ks': ks,
-    'configs': config_files,
+    'configs': {name: c.to_json() for name, c in config_files.items()},
     'runs': {},
     'summary': {},
   }
-  for name, overlays in config_files.items():
+  for name, bench_config in config_files.items():
     runs = []
     for scene in filter(None, args.scenes.split(',')):
       print(f'{name} on {scene} ...', flush=True)
-      result = measure(name, overlays, scene, ks, args)
+      result = measure(name, bench_config, scene, ks, args)
       if result is not None:
         runs.append(result)
     report['runs'][name] = runs
     if runs:
       report['summary'][name] = summarise(runs, ks)
-  path = os.path.join(common.RESULTS, f'{args.name}.json')
-  utils.save_json(path, report)
+  path = os.path.join(common.RESULTS, BENCHMARK, f'{args.name}.json')
+  common.save_report(path, report, in_process=True)
   print(f'wrote {path}')
 
 

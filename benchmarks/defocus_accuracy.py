@@ -1,7 +1,7 @@
 """Defocus accuracy against path-traced thin-lens ground truth.
 
   python benchmarks/defocus_accuracy.py --runs=gaussian=DIR[,disk=DIR2] \
-    [--gin_configs=gin_configs/demo_ipe.gin] [--data_dir=data/demo_blender]
+    [--config=ipe] [--data_dir=data/demo_blender]
 
 On every frame of the scene's defocus ground truth, scores (PSNR, SSIM) and
 times per image:
@@ -12,9 +12,12 @@ times per image:
                      circle of confusion from the rendered depth
   aperture_K         K pinhole rays per pixel from points on the aperture
                      disk through the focal plane, averaged (K = 1..64)
-for each named run (e.g. P-training with Gaussian against disk kernels).
-Writes benchmarks/results/defocus_accuracy.json, a figure grid and a chart
-of defocus PSNR over render time per image.
+for each named run (e.g. P-training with Gaussian against disk kernels),
+every run of one --config (a name from common.CONFIGS or NAME=a.gin+b.gin,
+the default config plus those overlays). Writes
+benchmarks/results/defocus_accuracy/defocus_accuracy.json, a figure grid
+(defocus_grid.png) and a chart of defocus PSNR over render time per image
+(defocus_speed_accuracy.png) beside it.
 """
 
 import argparse
@@ -30,6 +33,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
+import scoring  # noqa: E402
 
 from nerfocus_jax import blur  # noqa: E402
 from nerfocus_jax import cli  # noqa: E402
@@ -39,9 +43,8 @@ from nerfocus_jax import image  # noqa: E402
 from nerfocus_jax import lens  # noqa: E402
 from nerfocus_jax import models  # noqa: E402
 from nerfocus_jax import renderer  # noqa: E402
-from nerfocus_jax import utils  # noqa: E402
 
-GOLDEN_ANGLE = np.pi * (3 - np.sqrt(5))
+BENCHMARK = 'defocus_accuracy'
 
 
 def disk_of_diameter(diameter: float, supersample: int = 8) -> np.ndarray:
@@ -74,34 +77,6 @@ def postprocess_defocus(rgb, depth, acc, aperture, focus, focal_px):
   frac = (coc - lo)[..., None]
   rows, cols = np.indices(coc.shape)
   return (1 - frac) * stack[lo, rows, cols] + frac * stack[lo + 1, rows, cols]
-
-
-def aperture_sample_rays(rays, c2w, aperture, focus, k):
-  """K pinhole ray bundles through points of the aperture disk.
-
-  Each ray starts at a point of the lens disk (in the camera's x-y plane)
-  and passes through the pixel's point on the focal plane; directions are
-  scaled so t stays the depth along the optical axis.
-  """
-  right, up = c2w[:3, 0], c2w[:3, 1]
-  focal_points = rays.origins + focus * rays.directions
-  bundles = []
-  for i in range(k):
-    radius = aperture / 2 * np.sqrt((i + 0.5) / k)
-    angle = i * GOLDEN_ANGLE
-    offset = radius * (np.cos(angle) * right + np.sin(angle) * up)
-    origins = rays.origins + offset
-    directions = (focal_points - origins) / focus
-    viewdirs = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
-    bundles.append(
-      rays.replace(
-        origins=origins.astype(np.float32),
-        directions=directions.astype(np.float32),
-        viewdirs=viewdirs.astype(np.float32),
-        aperture=np.zeros_like(rays.aperture),
-      )
-    )
-  return bundles
 
 
 def score(rgb, target, ssim_fn):
@@ -165,7 +140,7 @@ def evaluate_run(name, config, ks, figure_frames, frame_step=1):
     c2w = defocus.camtoworlds[i]
     for k in ks:
       total, acc_rgb = 0.0, 0.0
-      for bundle in aperture_sample_rays(rays, c2w, aperture, focus, k):
+      for bundle in scoring.aperture_sample_rays(rays, c2w, aperture, focus, k):
         out, secs = render(fns['diameter_sum'], bundle)
         total += secs
         acc_rgb = acc_rgb + out['rgb']
@@ -224,10 +199,9 @@ def plot(summary, figures, out_dir, ks):
   ax.set_xscale('log')
   ax.set_xlabel('render time per image (s)')
   ax.set_ylabel('defocus PSNR (dB)')
-  ax.legend(fontsize=6)
-  ax.grid(alpha=0.3)
-  fig.tight_layout()
-  fig.savefig(os.path.join(out_dir, 'defocus_speed_accuracy.png'), dpi=120)
+  common.save_chart(
+    fig, ax, os.path.join(out_dir, 'defocus_speed_accuracy.png')
+  )
 
   methods = [
     'ours_diameter_sum',
@@ -260,21 +234,30 @@ def plot(summary, figures, out_dir, ks):
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument('--runs', required=True, help='name=train_dir,...')
-  parser.add_argument('--gin_configs', default='gin_configs/demo_ipe.gin')
+  parser.add_argument(
+    '--config',
+    default='ipe',
+    help="The runs' config: a name from common.CONFIGS or NAME=a.gin+b.gin, "
+    'the default config plus those overlays.',
+  )
   parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
   parser.add_argument('--ks', default='1,4,16,64')
   parser.add_argument('--figure_frames', default='0,1,2')
   parser.add_argument(
     '--frame_step', type=int, default=1, help='score every n-th frame'
   )
-  parser.add_argument('--out', default=common.RESULTS)
+  parser.add_argument('--out', default=os.path.join(common.RESULTS, BENCHMARK))
   args = parser.parse_args()
+  _, bench_config = common.parse_config(args.config)
+  gin_files = bench_config.gin_files(common.scene_layout(args.data_dir))
   ks = [int(k) for k in args.ks.split(',')]
   frames = {int(i) for i in args.figure_frames.split(',')}
   rows, figures, runs_info = [], [], {}
   for item in args.runs.split(','):
     name, train_dir = item.split('=')
-    configs.parse_gin(args.gin_configs.split(','), [], args.data_dir, train_dir)
+    configs.parse_gin(
+      gin_files, list(bench_config.bindings), args.data_dir, train_dir
+    )
     config = configs.load_config()
     run_rows, run_figs, step, num_params = evaluate_run(
       name, config, ks, frames, args.frame_step
@@ -288,14 +271,11 @@ def main():
     }
   summary = summarise(rows)
   os.makedirs(args.out, exist_ok=True)
-  report = {
-    'command': ' '.join(['python'] + sys.argv),
-    'machine': common.machine(in_process=True),
-    'runs': runs_info,
-    'summary': summary,
-    'frames': rows,
-  }
-  utils.save_json(os.path.join(args.out, 'defocus_accuracy.json'), report)
+  common.save_report(
+    os.path.join(args.out, f'{BENCHMARK}.json'),
+    {'runs': runs_info, 'summary': summary, 'frames': rows},
+    in_process=True,
+  )
   plot(summary, figures, args.out, ks)
   for key, v in sorted(summary.items()):
     print(

@@ -1,48 +1,51 @@
 """Training from defocused photos: lens-aware against pinhole training.
 
-  python benchmarks/defocused_training.py [--steps=16000]
+  python benchmarks/defocused_training.py [--steps=16000] [--config=ipe]
 
-Three runs of the same config (default: gin_configs/demo_ipe.gin) and seed:
+Runs of one config (--config, default 'ipe': gin_configs/demo_ipe.gin) and
+seed:
 
 * ``lens_aware``: the defocused training photos (every view through its own
   recorded thin lens, data/demo_blender_defocused), each ray cast as the
   composite cone of its image's lens;
-* ``lens_aware_sub4``: the same, each training pixel rendered as 4
+* ``lens_aware_4subapertures``: the same, each training pixel rendered as 4
   sub-aperture rays whose colours are averaged (Config.train_subapertures,
   lens.split_aperture): 4x the rays and the time per step;
-  ``lens_aware_sub4_b64`` does it at a quarter of the pixels per step (64),
-  the rays per step of the other runs (``lens_aware_sub4_b128``: the same
-  for the grid config's 512 rays), and ``lens_aware_b64`` is its
-  control (64 pixels, one cone each); ``lens_aware_b1024`` spends
-  lens_aware_sub4's rays per step on 4x the pixels instead;
+  ``lens_aware_4subapertures_batch64`` does it at a quarter of the pixels
+  per step (64), the rays per step of the IPE config's other runs
+  (``lens_aware_4subapertures_batch128``: the same for the default config's
+  512 rays), and ``lens_aware_batch64`` is its control (64 pixels, one cone
+  each); ``lens_aware_batch1024`` spends lens_aware_4subapertures' rays per
+  step on 4x the pixels instead;
 * ``pinhole``: the same photos trained as pinholes
   (Config.use_image_lens = False), so the blur is baked into the scene;
-* ``lens_aware_nop`` / ``pinhole_nop``: the two without P-training (the
-  sharp kernel alone). The photos' own lenses already give the field wide
-  frustums of many sizes, but on object_1's 20 px variant lens-aware
-  training gained only +0.22 dB over pinhole training without P-training,
-  against +2.38 dB with it;
+* ``lens_aware_no_ptraining`` / ``pinhole_no_ptraining``: the two without
+  P-training (the sharp kernel alone). The photos' own lenses already give
+  the field wide frustums of many sizes, but on object_1's 20 px variant
+  lens-aware training gained only +0.22 dB over pinhole training without
+  P-training, against +2.38 dB with it;
 * ``all_in_focus``: the all-in-focus photos of the same scene
-  (data/demo_blender), the ceiling (``all_in_focus_b1024``: at 1024 pixels
-  per step, lens_aware_b1024's ceiling);
+  (data/demo_blender), the ceiling (``all_in_focus_batch1024``: at 1024
+  pixels per step, lens_aware_batch1024's ceiling);
 * ``lens_aware_learned_focus``: lens-aware training with every training
   image's focus distance unknown, learned with the scene
   (Config.learn_focus); the report adds how close the learned focus
   distances come to the recorded ones (TRAIN_DIR/learned_focus.json);
-  ``_lr3`` and ``_lr30`` change the focus learning-rate multiplier
-  (Config.focus_lr_mult, default 10).
+  ``_lr_mult3`` and ``_lr_mult30`` change the focus learning-rate
+  multiplier (Config.focus_lr_mult, default 10).
 
 --data_dir picks another defocused scene, made by tools/make_scene.py
 --train_lens random --eval_from DIR (a variant of the demo, or of a
 validation scene: it shares DIR's test views, and all_in_focus trains on
-DIR); --base_gin picks the config (gin_configs/demo.gin: the grid field;
-A.gin+B.gin for several files, in order);
---name names its results.
+DIR); --config picks the config (a name from common.CONFIGS, e.g. 'default'
+for the grid field, or NAME=a.gin+b.gin: the default config plus those
+overlays); --name names its results.
 
 Each is evaluated on the same all-in-focus test views at A = 0 and on the
-thin-lens ground truth (eval.py --defocus); the two scenes share their
-val/test splits. Writes benchmarks/results/NAME.json and .png (test view 0
-at A = 0 for each run, beside the ground truth).
+thin-lens ground truth (eval.py --defocus; PSNR, SSIM and LPIPS); the two
+scenes share their val/test splits. Writes
+benchmarks/results/defocused_training/NAME.json and .png (test view 0 at
+A = 0 for each run, beside the ground truth).
 """
 
 import argparse
@@ -61,42 +64,45 @@ from nerfocus_jax import configs  # noqa: E402
 from nerfocus_jax import learned_focus  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
+BENCHMARK = 'defocused_training'
 DEFOCUSED_DIR = os.path.join(configs.REPO_DIR, 'data', 'demo_blender_defocused')
-NO_P_TRAINING = [
+NO_PTRAINING = [
   'Config.blur_kernel_sizes = (1,)',
   'Config.blur_kernel_probs = (1.0,)',
 ]
+SUBAPERTURES_4 = ['Config.train_subapertures = 4']
+PINHOLE = ['Config.use_image_lens = False']
+LEARNED_FOCUS = ['Config.learn_focus = True']
 # Run name -> (trains on the defocused photos, extra gin bindings).
 RUNS = {
   'lens_aware': (True, []),
-  'lens_aware_sub4': (True, ['Config.train_subapertures = 4']),
-  'lens_aware_sub4_b64': (
+  'lens_aware_4subapertures': (True, SUBAPERTURES_4),
+  'lens_aware_4subapertures_batch64': (
     True,
-    ['Config.train_subapertures = 4', 'Config.batch_size = 64'],
+    SUBAPERTURES_4 + ['Config.batch_size = 64'],
   ),
-  'lens_aware_b64': (True, ['Config.batch_size = 64']),
-  # The grid config's 512 rays per step (gin_configs/demo.gin) as 128
+  'lens_aware_batch64': (True, ['Config.batch_size = 64']),
+  # The default config's 512 rays per step (gin_configs/demo.gin) as 128
   # pixels' 4 sub-aperture rays.
-  'lens_aware_sub4_b128': (
+  'lens_aware_4subapertures_batch128': (
     True,
-    ['Config.train_subapertures = 4', 'Config.batch_size = 128'],
+    SUBAPERTURES_4 + ['Config.batch_size = 128'],
   ),
-  'lens_aware_b1024': (True, ['Config.batch_size = 1024']),
-  'lens_aware_learned_focus': (True, ['Config.learn_focus = True']),
-  'lens_aware_learned_focus_lr3': (
+  'lens_aware_batch1024': (True, ['Config.batch_size = 1024']),
+  'lens_aware_learned_focus': (True, LEARNED_FOCUS),
+  'lens_aware_learned_focus_lr_mult3': (
     True,
-    ['Config.learn_focus = True', 'Config.focus_lr_mult = 3.0'],
+    LEARNED_FOCUS + ['Config.focus_lr_mult = 3.0'],
   ),
-  'lens_aware_learned_focus_lr30': (
+  'lens_aware_learned_focus_lr_mult30': (
     True,
-    ['Config.learn_focus = True', 'Config.focus_lr_mult = 30.0'],
+    LEARNED_FOCUS + ['Config.focus_lr_mult = 30.0'],
   ),
-  'pinhole': (True, ['Config.use_image_lens = False']),
-  # Without P-training (the sharp kernel alone).
-  'lens_aware_nop': (True, NO_P_TRAINING),
-  'pinhole_nop': (True, ['Config.use_image_lens = False'] + NO_P_TRAINING),
+  'pinhole': (True, PINHOLE),
+  'lens_aware_no_ptraining': (True, NO_PTRAINING),
+  'pinhole_no_ptraining': (True, PINHOLE + NO_PTRAINING),
   'all_in_focus': (False, []),
-  'all_in_focus_b1024': (False, ['Config.batch_size = 1024']),
+  'all_in_focus_batch1024': (False, ['Config.batch_size = 1024']),
 }
 
 
@@ -178,14 +184,21 @@ def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument('--steps', type=int, default=16000)
   parser.add_argument('--seed', type=int, default=0)
-  parser.add_argument('--runs', default=','.join(RUNS))
-  parser.add_argument('--base_gin', default='gin_configs/demo_ipe.gin')
+  parser.add_argument(
+    '--runs', default=','.join(RUNS), help=f'From {", ".join(RUNS)}.'
+  )
+  parser.add_argument(
+    '--config',
+    default='ipe',
+    help='The config every run starts from: a name from common.CONFIGS or '
+    'NAME=a.gin+b.gin, the default config plus those overlays.',
+  )
   parser.add_argument('--work_dir', default='/tmp/nerfocus_defocused')
   parser.add_argument(
     '--data_dir', default=DEFOCUSED_DIR, help='The defocused photos.'
   )
-  parser.add_argument('--name', default='defocused_training')
-  parser.add_argument('--out', default=common.RESULTS)
+  parser.add_argument('--name', default=BENCHMARK)
+  parser.add_argument('--out', default=os.path.join(common.RESULTS, BENCHMARK))
   parser.add_argument(
     '--plot_only',
     action='store_true',
@@ -201,18 +214,27 @@ def main():
     report = utils.load_json(json_path)
     plot(report['results'], args.work_dir, png_path, data_dir, source)
     return
+  runs = args.runs.split(',')
+  unknown = [name for name in runs if name not in RUNS]
+  if unknown:
+    parser.error(f'unknown runs {unknown}; known: {", ".join(RUNS)}')
+  config_name, config = common.parse_config(args.config)
+  base_gins = config.gin_files(common.scene_layout(data_dir))
   os.makedirs(args.work_dir, exist_ok=True)
-  base_gins = args.base_gin.split('+')
   results = []
-  for name in args.runs.split(','):
+  for name in runs:
     defocused, extra = RUNS[name]
     run_data = data_dir if defocused else source
     train_dir = os.path.join(args.work_dir, name)
-    bindings = extra + [
-      f'Config.seed = {args.seed}',
-      f'Config.max_steps = {args.steps}',
-      'Config.eval_every = 0',
-    ]
+    bindings = (
+      list(config.bindings)
+      + extra
+      + [
+        f'Config.seed = {args.seed}',
+        f'Config.max_steps = {args.steps}',
+        'Config.eval_every = 0',
+      ]
+    )
     # A run evaluated (with the defocus ground truth) at the final step is
     # finished: reuse it. Both scenes share the test split and its defocus
     # ground truth.
@@ -247,6 +269,7 @@ def main():
         'ssim': metrics['ssim'],
         'defocus_psnr': metrics['defocus']['psnr'],
         'defocus_ssim': metrics['defocus']['ssim'],
+        **common.lpips_scores(metrics),
         'steps': metrics['step'],
         'num_params': metrics['num_params'],
         'seconds': sum(t['seconds'] for t in timing),
@@ -259,7 +282,9 @@ def main():
   gaps = {}
   for name in (n for n in by_run if n.startswith('lens_aware')):
     # Runs without P-training are compared with the pinhole run without it.
-    pinhole = 'pinhole_nop' if name.endswith('_nop') else 'pinhole'
+    pinhole = (
+      'pinhole_no_ptraining' if name.endswith('_no_ptraining') else 'pinhole'
+    )
     if pinhole in by_run:
       gaps[f'{name}_minus_{pinhole}_db'] = (
         by_run[name]['psnr'] - by_run[pinhole]['psnr']
@@ -268,21 +293,19 @@ def main():
       gaps[f'all_in_focus_minus_{name}_db'] = (
         by_run['all_in_focus']['psnr'] - by_run[name]['psnr']
       )
-  if {'lens_aware_b1024', 'all_in_focus_b1024'} <= by_run.keys():
+  if {'lens_aware_batch1024', 'all_in_focus_batch1024'} <= by_run.keys():
     # The ceiling at equal settings (1024 pixels per step).
-    gaps['all_in_focus_b1024_minus_lens_aware_b1024_db'] = (
-      by_run['all_in_focus_b1024']['psnr'] - by_run['lens_aware_b1024']['psnr']
+    gaps['all_in_focus_batch1024_minus_lens_aware_batch1024_db'] = (
+      by_run['all_in_focus_batch1024']['psnr']
+      - by_run['lens_aware_batch1024']['psnr']
     )
   gaps = dict(sorted(gaps.items()))
   info = utils.load_json(os.path.join(data_dir, 'scene_info.json'))
   meta = utils.load_json(os.path.join(data_dir, 'transforms_train.json'))
   apertures = np.array([f['lens']['aperture'] for f in meta['frames']])
-  os.makedirs(args.out, exist_ok=True)
-  utils.save_json(
+  common.save_report(
     json_path,
     {
-      'command': ' '.join(['python'] + sys.argv),
-      'machine': common.machine(),
       'scene': {
         'data_dir': _display_path(data_dir),
         'max_train_coc_px': info.get('max_train_coc_px'),
@@ -293,7 +316,9 @@ def main():
           data_dir, source, info, len(meta['frames'])
         ),
       },
-      'base_gin': args.base_gin,
+      'config': config_name,
+      'gin_configs': base_gins,
+      'gin_bindings': list(config.bindings),
       'results': results,
       'gaps': gaps,
     },
@@ -301,7 +326,7 @@ def main():
   plot(results, args.work_dir, png_path, data_dir, source)
   for r in results:
     print(
-      f'{r["run"]:14s} A=0 {r["psnr"]:6.2f} dB  defocus '
+      f'{r["run"]:34s} A=0 {r["psnr"]:6.2f} dB  defocus '
       f'{r["defocus_psnr"]:6.2f} dB  {r["num_params"]} params'
     )
   print(gaps)

@@ -1,6 +1,7 @@
 """Grid field speed: train step over the field's own forward+backward.
 
-  python benchmarks/grid_speed.py [--configs=ipe,grid,grid_k1] [--repeats=N]
+  python benchmarks/grid_speed.py [--configs=ipe,default,grid_multisample]
+    [--repeats=N]
 
 For each config, on the demo scene's real training rays (one in-process
 CPU device): the jitted P-training step's time; the field alone at the
@@ -8,7 +9,9 @@ same shapes (value_and_grad of the encoding and the MLPs on the step's
 sample shapes: for the grid, the table read at the multisample points with
 their downweights, then the head; for the IPE MLP, the MLPs on encoded
 inputs as benchmarks/step_speed.py does); their ratio; train and render
-rays/s; parameter counts. Writes benchmarks/results/grid_speed.json.
+rays/s; parameter counts. Configs are names from common.CONFIGS or
+NAME=a.gin+b.gin (the default config plus those overlays), on the scene's
+layout. Writes benchmarks/results/grid_speed/grid_speed.json.
 
   python benchmarks/grid_speed.py --interleave=BLOCKS --configs=A,B [...]
 
@@ -18,12 +21,12 @@ configs in turn within a round, so load on a shared machine falls on all
 of them alike. Reported per config: the median over rounds of seconds per
 step (wall clock, and process CPU time over the cores) and of its ratio to
 the first config in the same round. That is the test of whether two
-configs' steps cost the same (unseen_scenes.py --steps_as). Configs are
-names from CONFIGS or NAME=a.gin+b.gin (overlays on demo_ipe.gin). Writes
-benchmarks/results/grid_speed_interleaved.json.
+configs' steps cost the same (unseen_scenes.py --steps_as). Writes
+benchmarks/results/grid_speed/NAME.json (--name, default
+grid_speed_interleaved).
 
 Formulations of the grid read measured on the 2-core CPU (train step of
-fields/grid.gin, 6 multisamples, batch 512, 32 + 32 samples):
+grid_multisample, 6 multisamples, batch 512, 32 + 32 samples):
 * all 12 levels in one program, each level's corners gathered from its
   slice of the table and summed by multiply-and-reduce: 7.8 s. Profiling
   (jax.profiler's perfetto trace) showed copy and select fusions taking
@@ -40,7 +43,7 @@ fields/grid.gin, 6 multisamples, batch 512, 32 + 32 samples):
   of stacking its residuals costs nothing measurable and saves memory;
 * two scans, over the dense and over the hashed levels, so each level
   computes only its own index instead of both picked by jnp.where: no
-  gain (grid_k1, 4 alternating runs of --repeats=5 on 2 idle cores: train
+  gain (default, 4 alternating runs of --repeats=5 on 2 idle cores: train
   step 0.100-0.102 s against 0.078-0.107, field forward + backward
   0.106-0.120 s against 0.075-0.082), so the one scan stays.
 Earlier, in the one-program form, per-level gathers from slices were about
@@ -62,7 +65,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import common  # noqa: E402
 
 from nerfocus_jax import batching  # noqa: E402
 from nerfocus_jax import cli  # noqa: E402
@@ -73,40 +78,15 @@ from nerfocus_jax import models  # noqa: E402
 from nerfocus_jax import renderer  # noqa: E402
 from nerfocus_jax import train_utils  # noqa: E402
 
-DEMO = 'gin_configs/demo_ipe.gin'
-GRID = 'gin_configs/fields/grid.gin'
-CONFIGS = {
-  'ipe': ([DEMO], []),
-  'grid': ([DEMO, GRID], []),
-  'grid_k1': ([DEMO, GRID], ['Grid.num_multisamples = 1']),
-  'grid_k6_both': ([DEMO, GRID], ['Grid.coarse_multisamples = None']),
-}
+BENCHMARK = 'grid_speed'
 
 
-def parse_configs(text):
-  """'grid,NAME=a.gin+b.gin' -> {name: (gin files, bindings)}."""
-  out = {}
-  for item in filter(None, text.split(',')):
-    name, _, files = item.partition('=')
-    if files:
-      out[name] = ([DEMO] + files.split('+'), [])
-    elif name in CONFIGS:
-      out[name] = CONFIGS[name]
-    else:
-      raise SystemExit(f'unknown config {name!r}; known: {list(CONFIGS)}')
-  return out
-
-
-def time_fn(fn, repeats):
-  """Median seconds per call of fn() (which must block), after warm-up."""
-  fn()
-  fn()
-  times = []
-  for _ in range(repeats):
-    start = time.perf_counter()
-    fn()
-    times.append(time.perf_counter() - start)
-  return float(np.median(times))
+def parse_configs(text, layout):
+  """--configs -> {name: (gin files of the scene's layout, bindings)}."""
+  return {
+    name: (config.gin_files(layout), list(config.bindings))
+    for name, config in common.parse_configs(text).items()
+  }
 
 
 def _field_inputs(model, batch, rng):
@@ -235,8 +215,8 @@ def measure(name, gin_files, bindings, repeats, data_dir, render_chunk):
   )
   batch = config.batch_size
   rng = np.random.default_rng(0)
-  step_time = time_fn(run_step, repeats)
-  field_time = time_fn(
+  step_time = common.time_fn(run_step, repeats)
+  field_time = common.time_fn(
     field_fwd_bwd(model, holder['state'].params, batch, rng), repeats
   )
   render_fn = renderer.create_render_fn(model, config)
@@ -246,7 +226,7 @@ def measure(name, gin_files, bindings, repeats, data_dir, render_chunk):
   def run_render():
     jax.block_until_ready(render_fn(holder['state'].params, render_rays))
 
-  render_time = time_fn(run_render, max(3, repeats // 3))
+  render_time = common.time_fn(run_render, max(3, repeats // 3))
   params = holder['state'].params
   result = {
     'config': name,
@@ -324,7 +304,7 @@ def interleaved(config_files, repeats, blocks, data_dir):
 def write_report(results, path):
   """The results with the command and the machine, as JSON at path."""
   report = {
-    'command': ' '.join(['python'] + sys.argv),
+    'command': common.command_line(),
     'machine': f'{platform.machine()}, {os.cpu_count()} cores, '
     f'{len(jax.devices())} {jax.devices()[0].platform} device(s) in process '
     '(shared with other jobs: compare ratios within this run)',
@@ -337,19 +317,29 @@ def write_report(results, path):
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--configs', default='ipe,grid,grid_k1,grid_k6_both')
+  parser.add_argument(
+    '--configs',
+    default='ipe,grid_multisample,default,grid_multisample_both_passes',
+    help=common.CONFIGS_HELP,
+  )
   parser.add_argument('--repeats', type=int, default=10)
   parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
   parser.add_argument('--render_chunk', type=int, default=1024)
-  parser.add_argument('--out', default='benchmarks/results')
+  parser.add_argument('--out', default=os.path.join(common.RESULTS, BENCHMARK))
   parser.add_argument(
     '--interleave',
     type=int,
     default=0,
     help='Time only the train steps, in this many alternating rounds.',
   )
+  parser.add_argument(
+    '--name',
+    default=None,
+    help='The results file, --out/NAME.json (default: grid_speed, or '
+    'grid_speed_interleaved with --interleave).',
+  )
   args = parser.parse_args()
-  config_files = parse_configs(args.configs)
+  config_files = parse_configs(args.configs, common.scene_layout(args.data_dir))
   os.makedirs(args.out, exist_ok=True)
   if args.interleave:
     results = interleaved(
@@ -357,7 +347,8 @@ def main():
     )
     for r in results:
       print(json.dumps({k: v for k, v in r.items() if 'round' not in k}))
-    write_report(results, os.path.join(args.out, 'grid_speed_interleaved.json'))
+    name = args.name or 'grid_speed_interleaved'
+    write_report(results, os.path.join(args.out, f'{name}.json'))
     return
   results = []
   for name, (gin_files, bindings) in config_files.items():
@@ -372,7 +363,9 @@ def main():
       r['train_rays_over_ipe'] = (
         r['train_rays_per_s'] / by_name['ipe']['train_rays_per_s']
       )
-  write_report(results, os.path.join(args.out, 'grid_speed.json'))
+  write_report(
+    results, os.path.join(args.out, f'{args.name or BENCHMARK}.json')
+  )
 
 
 if __name__ == '__main__':

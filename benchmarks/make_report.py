@@ -3,10 +3,20 @@
   python benchmarks/make_report.py
 
 Every table is generated from the measurements; nothing is typed by hand.
+SECTIONS lists the report's sections in order: each names its title, the
+results files it renders (a glob under benchmarks/results/, one
+<benchmark>/ folder each) and the function that renders one file. Results
+recorded under config or run names that have since changed are shown under
+today's names by RENAMED, the one table of those renames; the files
+themselves stay as measured.
 """
 
+from collections.abc import Callable
+import dataclasses
+import glob
 import json
 import os
+import re
 import sys
 
 import numpy as np
@@ -15,11 +25,142 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
 
+# Names in results files -> today's names (common.CONFIGS, the scripts' run
+# names), by the file's stem; '*' holds the renames that mean the same in
+# every file. A name's meaning at the time is in each file's notes.
+RENAMED = {
+  '*': {
+    # P-training off ('nop'), at another config's steps ('eq', --steps_as)
+    # or at the default's sharp steps only (--steps_frac=0.7).
+    'default_nop': 'default_no_ptraining',
+    'default_nop_eq': 'default_no_ptraining_equal_steps',
+    'default_nop_sharp': 'default_no_ptraining_sharp_steps',
+    'grid_means_nop_eq': 'default_no_ptraining_equal_steps',
+    'grid_wide_nop_eq': 'default_no_ptraining_grid_wide_steps',
+    'grid_cross': 'grid_cross_section',
+    'grid_wide_cross': 'grid_wide_cross_section',
+    'grid_ms': 'grid_multisample',
+    'grid_ms_nop': 'grid_multisample_no_ptraining',
+    'ipe_w128': 'ipe_width128',
+    # benchmarks/defocused_training.py's runs.
+    'lens_aware_sub4': 'lens_aware_4subapertures',
+    'lens_aware_sub4_b64': 'lens_aware_4subapertures_batch64',
+    'lens_aware_sub4_b128': 'lens_aware_4subapertures_batch128',
+    'lens_aware_b64': 'lens_aware_batch64',
+    'lens_aware_b1024': 'lens_aware_batch1024',
+    'lens_aware_learned_focus_lr3': 'lens_aware_learned_focus_lr_mult3',
+    'lens_aware_learned_focus_lr30': 'lens_aware_learned_focus_lr_mult30',
+    'lens_aware_nop': 'lens_aware_no_ptraining',
+    'pinhole_nop': 'pinhole_no_ptraining',
+    'all_in_focus_b1024': 'all_in_focus_batch1024',
+  },
+  # grid_means ran with the table-size rule before 2026-12-16, which gives
+  # object scenes today's table: here it also has forward scenes.
+  'unseen_scenes': {
+    'grid_means': 'default_old_table_rule',
+    'grid_means_nop': 'default_no_ptraining_old_table_rule',
+  },
+  'unseen_scenes_900': {
+    'grid_means': 'default',
+    'grid_means_nop': 'default_no_ptraining',
+  },
+  'aperture_sampling': {'grid_means': 'default'},
+  'step_speed': {'demo': 'ipe'},
+  'grid_speed': {
+    'grid': 'grid_multisample',
+    'grid_k1': 'default',
+    'grid_k6_both': 'grid_multisample_both_passes',
+  },
+  'grid_speed_interleaved': {
+    'grid': 'grid_multisample',
+    'grid_nop': 'grid_multisample_no_ptraining',
+  },
+  'grid_speed_interleaved_wide': {'grid': 'grid_multisample'},
+  # 'nerfocus' was the IPE MLP with P-training; size 'demo' its own size.
+  **{
+    stem: {
+      'nerfocus': 'ipe',
+      'nerfocus_anneal': 'ipe_anneal',
+      'demo': 'as_configured',
+    }
+    for stem in ('speed_accuracy', 'size_sweep', 'price_of_defocus')
+  },
+  'stability': {
+    'pe': 'nerf',
+    'ipe': 'mipnerf',
+    'nerfocus': 'ipe',
+    'nerfocus_from_pe': 'ipe_from_nerf',
+  },
+}
 
-def _load(name):
-  path = os.path.join(common.RESULTS, f'{name}.json')
-  if not os.path.isfile(path):
-    return None
+
+class Names:
+  """Today's name of each name in one results file, and which were renamed."""
+
+  def __init__(self, stem: str):
+    self.renamed = {**RENAMED['*'], **RENAMED.get(stem, {})}
+    self.used = {}
+
+  def __call__(self, name: str) -> str:
+    """Today's name of name (itself if unchanged)."""
+    new = self.renamed.get(name, name)
+    if new != name:
+      self.used[name] = new
+    return new
+
+  def text(self, text: str) -> str:
+    """Prose (a note) with the names in it renamed.
+
+    A name inside a path, a gin file name or a command's --flag=value is
+    left as recorded.
+    """
+    if not self.renamed:
+      return text
+    alternatives = '|'.join(
+      map(re.escape, sorted(self.renamed, key=len, reverse=True))
+    )
+    pattern = re.compile(
+      rf"(?<![\w/=,.+-])({alternatives})(?![\w=]|\.gin)('(?=\s))?"
+    )
+
+    def rename(match):
+      old, quote = match.group(1), match.group(2)
+      new = self(old)
+      opened = text[match.start() - 1 : match.start()] == "'"
+      if quote and not opened and old.endswith('s') and not new.endswith('s'):
+        return new + "'s"  # The possessive: grid_means' -> default's.
+      return new + (quote or '')
+
+    return pattern.sub(rename, text)
+
+  def legend(self) -> list[str]:
+    """A line naming the renames this file's section used."""
+    if not self.used:
+      return []
+    pairs = ', '.join(
+      f'{old} -> {new}' for old, new in sorted(self.used.items())
+    )
+    return [
+      f'Renamed since these results were recorded: {pairs} (the commands '
+      'are as they ran).',
+      '',
+    ]
+
+
+@dataclasses.dataclass(frozen=True)
+class Result:
+  """One results file as a section sees it."""
+
+  stem: str  # The file's name without .json.
+  folder: str  # Its folder, relative to the repository.
+  names: Names
+
+  def figure(self, name: str) -> str:
+    """The repository path of a figure beside the results file."""
+    return f'{self.folder}/{name}'
+
+
+def _load(path):
   with open(path) as f:
     return json.load(f)
 
@@ -34,55 +175,66 @@ def _header(report):
   )
 
 
-def step_speed_section(report):
-  lines = ['## Train step against the bare MLP', ''] + _header(report)
-  lines += [
+def _notes(report, result):
+  lines = []
+  for note in report.get('notes', []):
+    lines += [f'Note: {result.names.text(note)}', '']
+  return lines
+
+
+def _lpips(value, digits=4):
+  """An LPIPS value, or '-' where it was not scored (older results)."""
+  if value is None or not np.isfinite(value):
+    return '-'
+  return f'{value:.{digits}f}'
+
+
+def step_speed_section(report, result):
+  lines = [
     '| config | params | batch | samples | step / MLP fwd+bwd | train rays/s '
     '| render rays/s |',
     '|---|---|---|---|---|---|---|',
   ]
   for r in report['results']:
     lines.append(
-      f'| {r["config"]} | {r["num_params"]:,} | {r["batch_size"]} | '
-      f'{"+".join(str(n) for n in r["num_samples"])} | '
+      f'| {result.names(r["config"])} | {r["num_params"]:,} | '
+      f'{r["batch_size"]} | {"+".join(str(n) for n in r["num_samples"])} | '
       f'{r["step_over_mlp"]:.2f}x | {r["train_rays_per_s"]:,.0f} | '
       f'{r["render_rays_per_s"]:,.0f} |'
     )
   return lines + ['']
 
 
-def grid_speed_section(report):
+def grid_speed_section(report, result):
   """The grid field's step against its own forward+backward, beside IPE."""
-  lines = ['## Grid field speed against the IPE MLP', ''] + _header(report)
-  lines += [
+  lines = [
     '| config | params | batch | step / field fwd+bwd | train rays/s | '
     'x IPE | render rays/s |',
     '|---|---|---|---|---|---|---|',
   ]
   for r in report['results']:
     lines.append(
-      f'| {r["config"]} | {r["num_params"]:,} | {r["batch_size"]} | '
-      f'{r["step_over_field"]:.2f}x | {r["train_rays_per_s"]:,.0f} | '
-      f'{r["train_rays_over_ipe"]:.2f} | {r["render_rays_per_s"]:,.0f} |'
+      f'| {result.names(r["config"])} | {r["num_params"]:,} | '
+      f'{r["batch_size"]} | {r["step_over_field"]:.2f}x | '
+      f'{r["train_rays_per_s"]:,.0f} | {r["train_rays_over_ipe"]:.2f} | '
+      f'{r["render_rays_per_s"]:,.0f} |'
     )
   return lines + ['']
 
 
-def grid_speed_interleaved_section(report, name):
+def grid_speed_interleaved_section(report, result):
   """Train steps of several configs timed in alternating rounds."""
-  lines = [f'## Train steps timed side by side ({name})', '']
-  lines += _header(report)
-  first = report['results'][0]['config']
-  lines += [
+  first = result.names(report['results'][0]['config'])
+  lines = [
     f'| config | params | step ms (wall) | CPU s / cores | x {first} (wall) | '
     f'x {first} (CPU) |',
     '|---|---|---|---|---|---|',
   ]
   for r in report['results']:
     lines.append(
-      f'| {r["config"]} | {r["num_params"]:,} | {r["step_s"] * 1000:.1f} | '
-      f'{r["cpu_step_s"]:.3f} | {r["step_over_first"]:.2f} | '
-      f'{r["cpu_step_over_first"]:.2f} |'
+      f'| {result.names(r["config"])} | {r["num_params"]:,} | '
+      f'{r["step_s"] * 1000:.1f} | {r["cpu_step_s"]:.3f} | '
+      f'{r["step_over_first"]:.2f} | {r["cpu_step_over_first"]:.2f} |'
     )
   rounds = len(report['results'][0]['step_s_per_round'])
   lines += [
@@ -94,34 +246,49 @@ def grid_speed_interleaved_section(report, name):
   return lines
 
 
-def speed_accuracy_section(report, name):
-  lines = [f'## Speed against accuracy ({name})', ''] + _header(report)
-  lines += [f'![speed and accuracy](benchmarks/results/{name}.png)', '']
+def _run_name(row, names):
+  """A staged run's name (common.seed_run_name), its parts renamed."""
+  config = row.get('config', row.get('method'))
+  return common.seed_run_name(names(config), names(row['size']), row['seed'])
+
+
+def _config_size(key, names):
+  config, size = key.split('/')
+  return f'{names(config)}/{names(size)}'
+
+
+def speed_accuracy_section(report, result):
+  lines = [f'![speed and accuracy]({result.figure(result.stem)}.png)', '']
   lines += [
     '| run | params | steps | train time (s) | test PSNR (dB) | SSIM |',
     '|---|---|---|---|---|---|',
   ]
   for r in report['table']:
     lines.append(
-      f'| {r["run"]} | {r["num_params"]:,} | {r["steps"]} | '
+      f'| {_run_name(r, result.names)} | {r["num_params"]:,} | {r["steps"]} | '
       f'{r["seconds"]:.0f} | {r["psnr"]:.2f} | {r["ssim"]:.4f} |'
     )
   lines += [
     '',
-    '| method/size | mean PSNR | std over seeds | seeds |',
+    '| config/size | mean PSNR | std over seeds | seeds |',
     '|---|---|---|---|',
   ]
   for key, v in report['seed_spread'].items():
-    lines.append(f'| {key} | {v["mean"]:.2f} | {v["std"]:.2f} | {v["seeds"]} |')
+    lines.append(
+      f'| {_config_size(key, result.names)} | {v["mean"]:.2f} | '
+      f'{v["std"]:.2f} | {v["seeds"]} |'
+    )
   return lines + ['']
 
 
 def _pm(summary, key, digits=2):
-  v = summary[key]
+  v = summary.get(key)
+  if v is None or not np.isfinite(v['mean']):
+    return '-'  # Not in older results (LPIPS, say).
   return f'{v["mean"]:.{digits}f} +/- {v["std"]:.{digits}f}'
 
 
-def _borrowed_steps(report) -> list[str]:
+def _borrowed_steps(report, names=lambda name: name) -> list[str]:
   """Each config that did not train its own calibrated steps.
 
   As 'CONFIG: the steps of OTHER [x F]' (--steps_as, --steps_frac); runs
@@ -133,18 +300,18 @@ def _borrowed_steps(report) -> list[str]:
     fracs = {r.get('steps_frac', 1.0) for r in runs}
     if sources == {config} and fracs == {1.0}:
       continue
-    text = f'{config}: the steps of {", ".join(sorted(sources))}'
+    others = ', '.join(sorted(names(s) for s in sources))
+    text = f'{names(config)}: the steps of {others}'
     if fracs != {1.0}:
       text += ' x ' + ', '.join(f'{f:g}' for f in sorted(fracs))
     out.append(text)
   return out
 
 
-def unseen_section(report, name):
+def unseen_section(report, result):
   """The validation set of unseen scenes: per scene and mean +/- std."""
-  lines = [f'## Unseen scenes: the validation set ({name})', '']
-  lines += _header(report)
-  borrowed = _borrowed_steps(report)
+  names = result.names
+  borrowed = _borrowed_steps(report, names)
   if borrowed:
     budget = (
       'Every config trained the steps its own calibration gives for '
@@ -158,16 +325,16 @@ def unseen_section(report, name):
       'from a calibration of its seconds per step, "train s" is what it '
       'used); '
     )
-  lines += [budget + 'scenes: ' + ', '.join(report['scenes']) + '.', '']
+  lines = [budget + 'scenes: ' + ', '.join(report['scenes']) + '.', '']
   if report.get('missing_scenes'):
     lines += ['Missing scenes: ' + ', '.join(report['missing_scenes']), '']
-  for note in report.get('notes', []):
-    lines += [f'Note: {note}', '']
-  lines += [f'![unseen scenes](benchmarks/results/{name}.png)', '']
+  lines += _notes(report, result)
+  lines += [f'![unseen scenes]({result.figure(result.stem)}.png)', '']
   lines += [
-    '| config | params | A = 0 PSNR | A = 0 SSIM | defocus PSNR | defocus '
-    'SSIM | floor | own A = 0 | gain | CoC 0-2 | CoC 2-6 | CoC 6-12 |',
-    '|---|---|---|---|---|---|---|---|---|---|---|---|',
+    '| config | params | A = 0 PSNR | A = 0 SSIM | A = 0 LPIPS | defocus '
+    'PSNR | defocus SSIM | defocus LPIPS | floor | own A = 0 | gain | '
+    'CoC 0-2 | CoC 2-6 | CoC 6-12 |',
+    '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
   ]
   scene_sets = {tuple(v.get('scenes', ())) for v in report['summary'].values()}
 
@@ -175,17 +342,21 @@ def unseen_section(report, name):
     # Configs measured on different scenes say which, so no mean is read
     # as another's.
     if len(scene_sets) > 1 and summary.get('scenes'):
-      return f'{config} (mean +/- std over {", ".join(summary["scenes"])})'
-    return f'{config} (mean +/- std)'
+      return (
+        f'{names(config)} (mean +/- std over {", ".join(summary["scenes"])})'
+      )
+    return f'{names(config)} (mean +/- std)'
 
   for config, summary in report['summary'].items():
     lines.append(
       f'| {label(config, summary)} | {summary["num_params"]["mean"]:,.0f} | '
       f'{_pm(summary, "psnr")} | {_pm(summary, "ssim", 3)} | '
-      f'{_pm(summary, "defocus_psnr")} | {_pm(summary, "defocus_ssim", 3)} | '
-      f'{_pm(summary, "floor_psnr")} | {_pm(summary, "own_a0_psnr")} | '
-      f'{_pm(summary, "defocus_gain_db")} | {_pm(summary, "coc_0_2_psnr")} | '
-      f'{_pm(summary, "coc_2_6_psnr")} | {_pm(summary, "coc_6_12_psnr")} |'
+      f'{_pm(summary, "lpips", 4)} | {_pm(summary, "defocus_psnr")} | '
+      f'{_pm(summary, "defocus_ssim", 3)} | '
+      f'{_pm(summary, "defocus_lpips", 4)} | {_pm(summary, "floor_psnr")} | '
+      f'{_pm(summary, "own_a0_psnr")} | {_pm(summary, "defocus_gain_db")} | '
+      f'{_pm(summary, "coc_0_2_psnr")} | {_pm(summary, "coc_2_6_psnr")} | '
+      f'{_pm(summary, "coc_6_12_psnr")} |'
     )
   with_regions = {
     c: s
@@ -209,16 +380,18 @@ def unseen_section(report, name):
       )
   lines += [
     '',
-    '| config | scene | steps | train s | A = 0 PSNR | SSIM | defocus PSNR '
-    '| SSIM | floor | own A = 0 | CoC 0-2 | CoC 2-6 | CoC 6-12 |',
-    '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+    '| config | scene | steps | train s | A = 0 PSNR | SSIM | LPIPS | '
+    'defocus PSNR | SSIM | LPIPS | floor | own A = 0 | CoC 0-2 | CoC 2-6 | '
+    'CoC 6-12 |',
+    '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
   ]
   for config, runs in report['runs'].items():
     for r in runs:
       lines.append(
-        f'| {config} | {r["scene"]} | {r["steps"]} | '
+        f'| {names(config)} | {r["scene"]} | {r["steps"]} | '
         f'{r["train_seconds"]:.0f} | {r["psnr"]:.2f} | {r["ssim"]:.4f} | '
-        f'{r["defocus_psnr"]:.2f} | {r["defocus_ssim"]:.4f} | '
+        f'{_lpips(r.get("lpips"))} | {r["defocus_psnr"]:.2f} | '
+        f'{r["defocus_ssim"]:.4f} | {_lpips(r.get("defocus_lpips"))} | '
         f'{r["floor_psnr"]:.2f} | {r["own_a0_psnr"]:.2f} | '
         f'{r["coc_0_2_psnr"]:.2f} | {r["coc_2_6_psnr"]:.2f} | '
         f'{r["coc_6_12_psnr"]:.2f} |'
@@ -229,17 +402,21 @@ def unseen_section(report, name):
     "frames; own A = 0: the model's A = 0 render scored against them; "
     'gain: defocus PSNR minus own A = 0; CoC a-b: defocus PSNR over the '
     'pixels whose true circle of confusion is a-b px (6-12 includes '
-    'larger). PSNRs in dB.',
+    'larger). PSNRs in dB. ' + LPIPS_NOTE,
     '',
   ]
   return lines
 
 
-def aperture_sampling_section(report):
+LPIPS_NOTE = (
+  "LPIPS: eval.py's (v0.1, AlexNet), lower is better; '-': not scored "
+  '(results from before eval.py scored it).'
+)
+
+
+def aperture_sampling_section(report, result):
   """One composite cone against K averaged sub-aperture cones."""
-  lines = ['## One cone against brute-force aperture sampling', '']
-  lines += _header(report)
-  lines += [
+  lines = [
     'Each pixel of the thin-lens ground-truth frames rendered as the mean '
     'of K sub-aperture cones (lens.split_aperture), K = 1 being the plain '
     'composite cone, from the validation runs of benchmarks/unseen_scenes.py; '
@@ -254,7 +431,7 @@ def aperture_sampling_section(report):
     for r in runs:
       for k, row in r['k'].items():
         lines.append(
-          f'| {config} | {r["scene"]} | {r["num_params"]:,} | '
+          f'| {result.names(config)} | {r["scene"]} | {r["num_params"]:,} | '
           f'{len(r["frames"])} | {k} | {row["psnr"]:.2f} | '
           f'{row["ssim"]:.4f} | {row["coc_0_2_psnr"]:.2f} | '
           f'{row["coc_2_6_psnr"]:.2f} | {row["coc_6_12_psnr"]:.2f} | '
@@ -263,10 +440,9 @@ def aperture_sampling_section(report):
   return lines + ['']
 
 
-def size_sweep_section(report):
-  lines = ['## Model no more than the scene needs: size sweep', '']
-  lines += _header(report)
-  lines += ['![size sweep](benchmarks/results/size_sweep.png)', '']
+def size_sweep_section(report, result):
+  names = result.names
+  lines = [f'![size sweep]({result.figure(result.stem)}.png)', '']
   table = sorted(report['table'], key=lambda r: r['num_params'])
   best = max(r['psnr'] for r in table)
   within = [r for r in table if r['psnr'] >= best - 0.5]
@@ -283,6 +459,7 @@ def size_sweep_section(report):
     )
     for run, curve in curves.items()
   }
+  shown = {r['run']: _run_name(r, names) for r in table}
   lines += [
     '| run | params | steps | train time (s) | test PSNR (dB) | SSIM | '
     f'below best (dB) | PSNR after {budget:.0f} s |',
@@ -290,7 +467,7 @@ def size_sweep_section(report):
   ]
   for r in table:
     lines.append(
-      f'| {r["run"]} | {r["num_params"]:,} | {r["steps"]} | '
+      f'| {shown[r["run"]]} | {r["num_params"]:,} | {r["steps"]} | '
       f'{r["seconds"]:.0f} | {r["psnr"]:.2f} | {r["ssim"]:.4f} | '
       f'{best - r["psnr"]:.2f} | {at_budget[r["run"]]:.2f} |'
     )
@@ -305,58 +482,77 @@ def size_sweep_section(report):
   lines += [
     '',
     f'At equal steps the best is {best:.2f} dB and the smallest model within '
-    f'0.5 dB of it is **{smallest["run"]}** ({smallest["num_params"]:,} '
-    f'params, {smallest["psnr"]:.2f} dB). At equal training time '
-    f'({budget:.0f} s) the best is **{best_at_budget}** '
-    f'({at_budget[best_at_budget]:.2f} dB) and the smallest within 0.5 dB of '
-    f'it is **{smallest_at_budget["run"]}** '
+    f'0.5 dB of it is **{shown[smallest["run"]]}** '
+    f'({smallest["num_params"]:,} params, {smallest["psnr"]:.2f} dB). At '
+    f'equal training time ({budget:.0f} s) the best is '
+    f'**{shown[best_at_budget]}** ({at_budget[best_at_budget]:.2f} dB) and '
+    'the smallest within 0.5 dB of it is '
+    f'**{shown[smallest_at_budget["run"]]}** '
     f'({smallest_at_budget["num_params"]:,} params, '
     f'{at_budget[smallest_at_budget["run"]]:.2f} dB).',
   ]
   return lines + ['']
 
 
-def price_section(report):
-  lines = ['## The price of defocus at A = 0', ''] + _header(report)
-  lines += [
-    '| method | params | steps | seeds | test PSNR at A = 0 (mean) | std | '
+def price_section(report, result):
+  lines = [
+    '| config | params | steps | seeds | test PSNR at A = 0 (mean) | std | '
     'SSIM (mean) | defocus PSNR, seed 0 | train time (s, mean) |',
     '|---|---|---|---|---|---|---|---|---|',
   ]
   for name, r in report['methods'].items():
     seeds = ','.join(str(x) for x in r['seeds'])
     lines.append(
-      f'| {name} | {r["num_params"]:,} | {r["steps"]} | {seeds} | '
-      f'{r["psnr_mean"]:.2f} | {r["psnr_std"]:.2f} | {r["ssim_mean"]:.4f} | '
-      f'{r["defocus_psnr_seed0"]:.2f} | {r["seconds_mean"]:.0f} |'
+      f'| {result.names(name)} | {r["num_params"]:,} | {r["steps"]} | '
+      f'{seeds} | {r["psnr_mean"]:.2f} | {r["psnr_std"]:.2f} | '
+      f'{r["ssim_mean"]:.4f} | {r["defocus_psnr_seed0"]:.2f} | '
+      f'{r["seconds_mean"]:.0f} |'
     )
   lines += [
     '',
-    '| method | price at A = 0 (dB, mip-NeRF minus it) | standard error | '
+    '| config | price at A = 0 (dB, mip-NeRF minus it) | standard error | '
     'defocus gain over mip-NeRF (dB) |',
     '|---|---|---|---|',
   ]
   for name, r in report['prices'].items():
     lines.append(
-      f'| {name} | {r["price_db"]:+.2f} | {r["stderr_db"]:.2f} | '
-      f'{r["defocus_gain_db"]:+.2f} |'
+      f'| {result.names(name)} | {r["price_db"]:+.2f} | '
+      f'{r["stderr_db"]:.2f} | {r["defocus_gain_db"]:+.2f} |'
     )
   return lines + ['']
 
 
-def defocused_training_section(report, stem):
+def defocused_training_title(report, stem):
   scene = report['scene']
   eval_from = scene.get('eval_from', 'data/demo_blender')
-  title = '## Training from defocused photos'
+  title = 'Training from defocused photos'
   if stem != 'defocused_training':
     of = '' if eval_from == 'data/demo_blender' else f'{eval_from}, '
     title += f' ({of}{scene["max_train_coc_px"]:g} px variant)'
     if of and not stem.endswith('_coc20'):
       # Several reports of one scene: name the file.
       title = title[:-1] + f'; {stem})'
-  lines = [title, ''] + _header(report)
-  for note in report.get('notes', []):
-    lines += [f'Note: {note}', '']
+  return title
+
+
+def _gap_name(key, names):
+  """'A_minus_B_db' with A and B renamed."""
+  first, second = key[: -len('_db')].split('_minus_')
+  return f'{names(first)}_minus_{names(second)}_db'
+
+
+def _config_line(report):
+  """Which config the runs start from, as the report recorded it."""
+  if 'config' in report:
+    files = ' + '.join(report['gin_configs'] + report.get('gin_bindings', []))
+    return f'{report["config"]}, {files}'
+  return report.get('base_gin', 'gin_configs/demo_ipe.gin')
+
+
+def defocused_training_section(report, result):
+  names = result.names
+  scene = report['scene']
+  lines = _notes(report, result)
   data_dir = scene.get('data_dir', 'data/demo_blender_defocused')
   if not data_dir.startswith('data/'):
     command = scene.get('make_command') or (
@@ -370,8 +566,7 @@ def defocused_training_section(report, stem):
       '',
     ]
   lines.append(
-    f'Config: {report.get("base_gin", "gin_configs/demo_ipe.gin")} '
-    '(the run names add the settings below).'
+    f'Config: {_config_line(report)} (the run names add the settings below).'
   )
   lines.append('')
   lines += [
@@ -381,27 +576,28 @@ def defocused_training_section(report, stem):
     f'up to {scene["max_train_coc_px"]:g} px); the same all-in-focus test '
     'views and defocus ground truth for every run. Train time is each '
     "run's own wall clock on the CPU devices shown; some runs shared the "
-    'machine with other jobs, so read times as rough costs only.',
+    'machine with other jobs, so read times as rough costs only. ' + LPIPS_NOTE,
     '',
-    f'![defocused training](benchmarks/results/{stem}.png)',
+    f'![defocused training]({result.figure(result.stem)}.png)',
     '',
     '| run | training photos | settings | params | steps | devices | '
-    'train time (s) | test PSNR at A = 0 | SSIM | defocus PSNR | '
-    'defocus SSIM |',
-    '|---|---|---|---|---|---|---|---|---|---|---|',
+    'train time (s) | test PSNR at A = 0 | SSIM | LPIPS | defocus PSNR | '
+    'defocus SSIM | defocus LPIPS |',
+    '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
   ]
   for r in report['results']:
     settings = '; '.join(r.get('settings', [])) or '-'
     lines.append(
-      f'| {r["run"]} | {r["data_dir"]} | {settings} | {r["num_params"]:,} | '
-      f'{r["steps"]} | {r.get("devices") or "-"} | {r["seconds"]:.0f} | '
-      f'{r["psnr"]:.2f} | '
-      f'{r["ssim"]:.4f} | {r["defocus_psnr"]:.2f} | '
-      f'{r["defocus_ssim"]:.4f} |'
+      f'| {names(r["run"])} | {r["data_dir"]} | {settings} | '
+      f'{r["num_params"]:,} | {r["steps"]} | {r.get("devices") or "-"} | '
+      f'{r["seconds"]:.0f} | {r["psnr"]:.2f} | {r["ssim"]:.4f} | '
+      f'{_lpips(r.get("lpips"))} | {r["defocus_psnr"]:.2f} | '
+      f'{r["defocus_ssim"]:.4f} | {_lpips(r.get("defocus_lpips"))} |'
     )
   lines.append('')
   for key, value in report['gaps'].items():
-    lines.append(f'- {key}: {value:+.2f} dB')
+    shown = _gap_name(key, names) if '_minus_' in key else key
+    lines.append(f'- {shown}: {value:+.2f} dB')
   learned = [r for r in report['results'] if r.get('learned_focus')]
   if learned:
     lines += [
@@ -417,7 +613,7 @@ def defocused_training_section(report, stem):
     for r in learned:
       f = r['learned_focus']
       lines.append(
-        f'| {r["run"]} | {f["num_compared"]} | '
+        f'| {names(r["run"])} | {f["num_compared"]} | '
         f'{f["initial_focus_distance"]:.3f} | {f["mean_rel_error"]:.3f} '
         f'({f["initial_mean_rel_error"]:.3f}) | {f["median_rel_error"]:.3f} '
         f'| {f["mean_coc_error_px"]:.2f} ({f["initial_mean_coc_error_px"]:.2f})'
@@ -426,13 +622,11 @@ def defocused_training_section(report, stem):
   return lines + ['']
 
 
-def defocus_section(report):
-  lines = ['## Defocus accuracy against path-traced ground truth', '']
-  lines += _header(report)
-  lines += [
-    '![grid](benchmarks/results/defocus_grid.png)',
+def defocus_section(report, result):
+  lines = [
+    f'![grid]({result.figure("defocus_grid.png")})',
     '',
-    '![speed](benchmarks/results/defocus_speed_accuracy.png)',
+    f'![speed]({result.figure("defocus_speed_accuracy.png")})',
     '',
   ]
   runs = ', '.join(
@@ -452,10 +646,8 @@ def defocus_section(report):
   return lines + ['']
 
 
-def multidevice_section(report):
-  lines = ['## Data parallelism: train rays/s against device count', '']
-  lines += _header(report)
-  lines += [
+def multidevice_section(report, _result):
+  lines = [
     f'Batch {report["batch_size"]}. On a CPU-only machine the devices are '
     'forced host devices sharing the same cores: a change here is the '
     'partitioning overhead, or (if faster) parallelism that one XLA CPU '
@@ -472,10 +664,10 @@ def multidevice_section(report):
   return lines + ['']
 
 
-def stability_section(report):
-  lines = ['## Stability where methods fail', ''] + _header(report)
-  lines += [
-    '![closed forms](benchmarks/results/stability_closed_form.png)',
+def stability_section(report, result):
+  names = result.names
+  lines = [
+    f'![closed forms]({result.figure("stability_closed_form.png")})',
     '',
     'Relative error of Var[t] in float32 against float64:',
     '',
@@ -494,7 +686,7 @@ def stability_section(report):
       f'Extreme lens values: {len(report["extreme_lens"])} '
       f'renders, {bad} non-finite values in total.',
       '',
-      '![aperture](benchmarks/results/stability_aperture.png)',
+      f'![aperture]({result.figure("stability_aperture.png")})',
       '',
       '| aperture | focus | non-finite | single cone vs 8-ray '
       'aperture sampling (dB) |',
@@ -508,82 +700,150 @@ def stability_section(report):
         f'{r["nonfinite_values"]} | {psnr} |'
       )
   if report.get('aliasing'):
+    factors = next(iter(report['aliasing'].values()))
     lines += [
       '',
-      'Aliasing: test PSNR at 1/f resolution against '
-      'box-downsampled ground truth (4 test views). pe: NeRF, ipe: mip-NeRF, '
-      'nerfocus: P-training from scratch, nerfocus_from_pe: P-training '
-      "started from the pe run's parameters (Config.init_from; steps M + N: "
-      'M of the pe run, then N).',
+      'Aliasing: test PSNR at 1/f resolution against box-downsampled ground '
+      'truth (4 test views). nerf: NeRF (positional encoding), mipnerf: '
+      'mip-NeRF (the IPE MLP without P-training), ipe (or the config '
+      'stability.py --config named): P-training from scratch, ipe_from_nerf: '
+      "the same started from the nerf run's parameters (Config.init_from; "
+      'steps M + N: M of the nerf run, then N).',
       '',
-      '| model | steps | '
-      + ' | '.join(f'1/{f}' for f in report['aliasing']['ipe'])
-      + ' |',
-      '|---|---|' + '---|' * len(report['aliasing']['ipe']),
+      '| model | steps | ' + ' | '.join(f'1/{f}' for f in factors) + ' |',
+      '|---|---|' + '---|' * len(factors),
     ]
     steps = report.get('aliasing_steps', {})
     for name, values in report['aliasing'].items():
       lines.append(
-        f'| {name} | {steps.get(name, "-")} | '
+        f'| {names(name)} | {steps.get(name, "-")} | '
         + ' | '.join(f'{v:.2f}' for v in values.values())
         + ' |'
       )
   return lines + ['']
 
 
+@dataclasses.dataclass(frozen=True)
+class Section:
+  """A kind of section of the report.
+
+  Attributes:
+    title: the heading; '{stem}' is filled with the results file's name, or
+      a function (report, stem) -> heading.
+    files: a glob under benchmarks/results/: one section per file, in name
+      order.
+    render: (report, Result) -> the lines under the command and machine.
+  """
+
+  title: str | Callable[[dict, str], str]
+  files: str
+  render: Callable[[dict, Result], list[str]]
+
+
+SECTIONS = (
+  Section(
+    'Unseen scenes: the validation set ({stem})',
+    'unseen_scenes/unseen_scenes*.json',
+    unseen_section,
+  ),
+  Section(
+    'Train step against the bare MLP',
+    'step_speed/step_speed.json',
+    step_speed_section,
+  ),
+  Section(
+    'Grid field speed against the IPE MLP',
+    'grid_speed/grid_speed.json',
+    grid_speed_section,
+  ),
+  Section(
+    'Train steps timed side by side ({stem})',
+    'grid_speed/grid_speed_interleaved*.json',
+    grid_speed_interleaved_section,
+  ),
+  Section(
+    'Speed against accuracy ({stem})',
+    'speed_accuracy/speed_accuracy*.json',
+    speed_accuracy_section,
+  ),
+  Section(
+    'Model no more than the scene needs: size sweep',
+    'speed_accuracy/size_sweep.json',
+    size_sweep_section,
+  ),
+  Section(
+    'The price of defocus at A = 0',
+    'price_of_defocus/price_of_defocus.json',
+    price_section,
+  ),
+  Section(
+    defocused_training_title,
+    'defocused_training/defocused_training*.json',
+    defocused_training_section,
+  ),
+  Section(
+    'Defocus accuracy against path-traced ground truth',
+    'defocus_accuracy/defocus_accuracy.json',
+    defocus_section,
+  ),
+  Section(
+    'One cone against brute-force aperture sampling',
+    'aperture_sampling/aperture_sampling.json',
+    aperture_sampling_section,
+  ),
+  Section(
+    'Stability where methods fail',
+    'stability/stability.json',
+    stability_section,
+  ),
+  Section(
+    'Data parallelism: train rays/s against device count',
+    'multidevice/multidevice.json',
+    multidevice_section,
+  ),
+)
+
+
+def render(section: Section, report: dict, path: str) -> list[str]:
+  """One section's lines for the results file at path."""
+  stem = os.path.splitext(os.path.basename(path))[0]
+  folder = os.path.relpath(os.path.dirname(path), common.REPO)
+  result = Result(stem, folder.replace(os.sep, '/'), Names(stem))
+  if callable(section.title):
+    title = section.title(report, stem)
+  else:
+    title = section.title.format(stem=stem)
+  body = section.render(report, result)
+  header = [f'## {title}', ''] + _header(report)
+  return header + result.names.legend() + body
+
+
+INTRO = [
+  '# Benchmarks',
+  '',
+  'Generated by `python benchmarks/make_report.py` from the JSON files in',
+  '`benchmarks/results/<benchmark>/`; each section names the command and',
+  'machine that produced it. "N cpu device(s)" in a machine line is the',
+  'number of host devices the CPU was split into (train.py now splits a',
+  '2+-core CPU into 2 by default, Config.cpu_devices); to rerun a section',
+  'with the same count, prefix its command with',
+  '`XLA_FLAGS=--xla_force_host_platform_device_count=N`.',
+  '',
+  'Config names are those of `benchmarks/common.py` (CONFIGS). Results',
+  "recorded under earlier names are shown under today's, and each such",
+  'section lists its renames; its commands are as they ran. In commands',
+  'from before the registry (2026-12-18), NAME=a.gin+b.gin overlaid',
+  'demo_ipe.gin / llff_demo_ipe.gin (today: demo.gin / llff_demo.gin), and',
+  'gin paths are those of the time (fields/grid.gin multisampled then).',
+  '',
+]
+
+
 def main():
-  lines = [
-    '# Benchmarks',
-    '',
-    'Generated by `python benchmarks/make_report.py` from the JSON files in',
-    '`benchmarks/results/`; each section names the command and machine that',
-    'produced it. "N cpu device(s)" in a machine line is the number of',
-    'host devices the CPU was split into (train.py now splits a 2+-core CPU',
-    'into 2 by default, Config.cpu_devices); to rerun a section with the same',
-    'count, prefix its command with',
-    '`XLA_FLAGS=--xla_force_host_platform_device_count=N`.',
-    '',
-  ]
-  for name in sorted(os.listdir(common.RESULTS)):
-    if name.startswith('unseen_scenes') and name.endswith('.json'):
-      stem = name[: -len('.json')]
-      lines += unseen_section(_load(stem), stem)
-  report = _load('step_speed')
-  if report:
-    lines += step_speed_section(report)
-  report = _load('grid_speed')
-  if report:
-    lines += grid_speed_section(report)
-  for name in sorted(os.listdir(common.RESULTS)):
-    if name.startswith('grid_speed_interleaved') and name.endswith('.json'):
-      stem = name[: -len('.json')]
-      lines += grid_speed_interleaved_section(_load(stem), stem)
-  for name in sorted(os.listdir(common.RESULTS)):
-    if name.startswith('speed_accuracy') and name.endswith('.json'):
-      stem = name[: -len('.json')]
-      lines += speed_accuracy_section(_load(stem), stem)
-  report = _load('size_sweep')
-  if report:
-    lines += size_sweep_section(report)
-  report = _load('price_of_defocus')
-  if report:
-    lines += price_section(report)
-  for name in sorted(os.listdir(common.RESULTS)):
-    if name.startswith('defocused_training') and name.endswith('.json'):
-      stem = name[: -len('.json')]
-      lines += defocused_training_section(_load(stem), stem)
-  report = _load('defocus_accuracy')
-  if report:
-    lines += defocus_section(report)
-  report = _load('aperture_sampling')
-  if report:
-    lines += aperture_sampling_section(report)
-  report = _load('stability')
-  if report:
-    lines += stability_section(report)
-  report = _load('multidevice')
-  if report:
-    lines += multidevice_section(report)
+  lines = list(INTRO)
+  for section in SECTIONS:
+    for path in sorted(glob.glob(os.path.join(common.RESULTS, section.files))):
+      lines += render(section, _load(path), path)
   path = os.path.join(common.REPO, 'BENCHMARKS.md')
   with open(path, 'w') as f:
     f.write('\n'.join(lines))

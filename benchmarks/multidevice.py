@@ -1,12 +1,14 @@
 """Train rays/s of the jitted step on 1, 2 and 4 devices.
 
-  python benchmarks/multidevice.py [--devices=1,2,4] [--config=demo]
+  python benchmarks/multidevice.py [--devices=1,2,4] [--config=ipe]
 
 Each device count runs in its own process (on a CPU-only machine the
 devices are forced host devices, XLA_FLAGS=--xla_force_host_platform_
 device_count=N, which share the same cores: any change is partitioning
 overhead or parallelism one CPU device leaves unused, not more hardware).
-Writes benchmarks/results/multidevice.json.
+--config is a name from common.CONFIGS or NAME=a.gin+b.gin (the default
+config plus those overlays), its object-scene files on synthetic rays.
+Writes benchmarks/results/multidevice/multidevice.json.
 """
 
 import argparse
@@ -20,23 +22,24 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
 
-from nerfocus_jax import utils  # noqa: E402
-
+BENCHMARK = 'multidevice'
 SCRIPT = textwrap.dedent(
   """
   import json, sys, time
   import jax, numpy as np
   sys.path.insert(0, sys.argv[3])
-  import step_speed
+  import common
   from nerfocus_jax import batching, configs, parallel, train_utils
-  configs.parse_gin([sys.argv[1]], [f'Config.batch_size = {sys.argv[2]}'])
+  bindings = json.loads(sys.argv[4])
+  bindings.append(f'Config.batch_size = {sys.argv[2]}')
+  configs.parse_gin(json.loads(sys.argv[1]), bindings)
   config = configs.load_config()
   mesh = parallel.make_mesh()
   rng = np.random.default_rng(0)
   pool = 65536
-  rays = step_speed.synthetic_rays(pool, rng)
+  rays = common.synthetic_rays(pool, rng)
   model, state, lr_fn = train_utils.create_train_state(
-      jax.random.PRNGKey(0), step_speed._Dataset(rays), config)
+      jax.random.PRNGKey(0), common.RaysOnly(rays), config)
   k = len(config.blur_kernel_sizes)
   data = batching.TrainData(
       rays=rays, images=rng.uniform(size=(k, pool, 3)).astype(np.float32),
@@ -65,10 +68,16 @@ SCRIPT = textwrap.dedent(
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument('--devices', default='1,2,4')
-  parser.add_argument('--gin', default='gin_configs/demo_ipe.gin')
+  parser.add_argument(
+    '--config',
+    default='ipe',
+    help='One config: a name from common.CONFIGS or NAME=a.gin+b.gin, the '
+    'default config plus those overlays.',
+  )
   parser.add_argument('--batch_size', type=int, default=1024)
-  parser.add_argument('--out', default=common.RESULTS)
+  parser.add_argument('--out', default=os.path.join(common.RESULTS, BENCHMARK))
   args = parser.parse_args()
+  _, config = common.parse_config(args.config)
   rows = []
   for count in (int(c) for c in args.devices.split(',')):
     env = dict(os.environ)
@@ -79,9 +88,10 @@ def main():
         sys.executable,
         '-c',
         SCRIPT,
-        args.gin,
+        json.dumps(config.gin_files('blender')),
         str(args.batch_size),
         os.path.dirname(os.path.abspath(__file__)),
+        json.dumps(list(config.bindings)),
       ],
       capture_output=True,
       text=True,
@@ -91,14 +101,9 @@ def main():
     )
     rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     print(rows[-1], flush=True)
-  utils.save_json(
-    os.path.join(args.out, 'multidevice.json'),
-    {
-      'command': ' '.join(['python'] + sys.argv),
-      'machine': common.machine(),
-      'batch_size': args.batch_size,
-      'results': rows,
-    },
+  common.save_report(
+    os.path.join(args.out, f'{BENCHMARK}.json'),
+    {'batch_size': args.batch_size, 'results': rows},
   )
 
 

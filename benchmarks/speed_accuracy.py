@@ -1,18 +1,22 @@
 """Test PSNR at A = 0 over training time: methods x model sizes x seeds.
 
-  python benchmarks/speed_accuracy.py [--methods=nerf,mipnerf,nerfocus]
-    [--sizes=small,demo] [--seeds=0] [--stages=500,1500,3000,6000]
+  python benchmarks/speed_accuracy.py [--configs=nerf,mipnerf,ipe]
+    [--sizes=small,as_configured] [--seeds=0] [--stages=500,1500,3000,6000]
 
-Each run trains in stages (Config.stop_at_step, so the schedule is the full
-run's) and is evaluated on the test split after each stage; the time axis is
-the training loop's own wall-clock time (TRAIN_DIR/timing.json), without
-process start-up, data loading or evaluation. Serves the speed/accuracy
-chart, the price of defocus at A = 0 (nerfocus against mipnerf) and the
-model-size sweep. Writes benchmarks/results/speed_accuracy.json and .png.
+Configs are names from common.CONFIGS or NAME=a.gin+b.gin (the default
+config plus those overlays), each at every size of SIZES (bindings on the
+config's MLP and samples; 'as_configured' changes nothing). Each run
+(WORK_DIR/CONFIG_SIZE_sSEED) trains in stages (Config.stop_at_step, so the
+schedule is the full run's) and is evaluated on the test split after each
+stage; the time axis is the training loop's own wall-clock time
+(TRAIN_DIR/timing.json), without process start-up, data loading or
+evaluation. Serves the speed/accuracy chart, the price of defocus at A = 0
+(benchmarks/price_of_defocus.py reuses the runs) and the model-size sweep
+(--name=size_sweep). Writes benchmarks/results/speed_accuracy/NAME.json and
+.png.
 """
 
 import argparse
-import json
 import os
 import sys
 
@@ -23,14 +27,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common  # noqa: E402
 
 from nerfocus_jax import configs  # noqa: E402
-from nerfocus_jax import utils  # noqa: E402
 
-METHODS = {
-  'nerf': ['gin_configs/baselines/nerf.gin'],
-  'mipnerf': ['gin_configs/baselines/mipnerf.gin'],
-  'nerfocus': [],
-  'nerfocus_anneal': ['gin_configs/blur/anneal.gin'],
-}
+BENCHMARK = 'speed_accuracy'
+# Size -> bindings over the config's own MLP and sample counts.
 SIZES = {
   'tiny': [
     'MLP.net_depth = 3',
@@ -38,7 +37,7 @@ SIZES = {
     'Model.coarse_net_width = 16',
   ],
   'small': ['MLP.net_depth = 4', 'MLP.net_width = 48'],
-  'demo': [],
+  'as_configured': [],
   'wide': ['MLP.net_depth = 4', 'MLP.net_width = 96'],
   'deep': ['MLP.net_depth = 6', 'MLP.net_width = 64'],
   'few_samples': ['Model.num_samples = (24, 24)'],
@@ -46,73 +45,30 @@ SIZES = {
 }
 
 
-def run_one(method, size, seed, stages, args):
-  """Trains one configuration in stages; returns its PSNR-over-time curve."""
-  name = f'{method}_{size}_s{seed}'
-  train_dir = os.path.join(args.work_dir, name)
-  gin_files = [args.base_gin] + METHODS[method]
-  bindings = SIZES[size] + [
-    f'Config.seed = {seed}',
-    f'Config.max_steps = {stages[-1]}',
-    'Config.eval_every = 0',
-  ]
-  # Each stage's evaluation is kept in TRAIN_DIR/curve.json: once a run has
-  # moved past a stage, its checkpoint is gone and cannot be re-evaluated.
-  curve_path = os.path.join(train_dir, 'curve.json')
-  done = {}
-  if os.path.isfile(curve_path):
-    done = {p['stop_at_step']: p for p in utils.load_json(curve_path)}
-  curve = []
-  for stage in stages:
-    if stage in done:
-      curve.append(done[stage])
-      continue
-    if _trained_to(train_dir, stage + 1):
-      raise RuntimeError(
-        f'{train_dir} is trained past step {stage} but has no evaluation '
-        'of it; use another --work_dir or add the stage to the first run'
-      )
-    stage_bindings = bindings + [f'Config.stop_at_step = {stage}']
-    if not _trained_to(train_dir, stage):
-      common.train(
-        gin_files,
-        stage_bindings,
-        args.data_dir,
-        train_dir,
-        log=os.path.join(args.work_dir, name + '.log'),
-        resume=True,
-      )
-    metrics = common.run_eval(gin_files, bindings, args.data_dir, train_dir)
-    timing = utils.load_json(os.path.join(train_dir, 'timing.json'))
-    seconds = sum(t['seconds'] for t in timing if t['to_step'] <= stage)
-    curve.append(
-      {
-        'stop_at_step': stage,
-        'step': metrics['step'],
-        'seconds': seconds,
-        'psnr': metrics['psnr'],
-        'ssim': metrics['ssim'],
-        'num_params': metrics['num_params'],
-      }
-    )
-    done[stage] = curve[-1]
-    utils.save_json(curve_path, [done[k] for k in sorted(done)])
-    print(json.dumps({'run': name, **curve[-1]}), flush=True)
+def run_one(name, config, size, seed, stages, args):
+  """Trains one config at one size and seed in stages (common.train_in_stages).
+
+  Returns:
+    The run's name, config, size, seed, parameter count and its curve.
+  """
+  run = common.seed_run_name(name, size, seed)
+  layout = common.scene_layout(args.data_dir)
+  curve = common.train_in_stages(
+    run,
+    config.gin_files(layout),
+    list(config.bindings) + SIZES[size] + [f'Config.seed = {seed}'],
+    stages,
+    args.data_dir,
+    args.work_dir,
+  )
   return {
-    'run': name,
-    'method': method,
+    'run': run,
+    'config': name,
     'size': size,
     'seed': seed,
     'num_params': curve[-1]['num_params'],
     'curve': curve,
   }
-
-
-def _trained_to(train_dir, step):
-  path = os.path.join(train_dir, 'timing.json')
-  if not os.path.isfile(path):
-    return False
-  return max(t['to_step'] for t in utils.load_json(path)) >= step
 
 
 def plot(results, out_dir, name):
@@ -130,40 +86,44 @@ def plot(results, out_dir, name):
       ys,
       'o-',
       ms=3,
-      label=f'{r["method"]} {r["size"]} seed {r["seed"]} '
+      label=f'{r["config"]} {r["size"]} seed {r["seed"]} '
       f'({r["num_params"]:,} params)',
     )
   ax.set_xlabel('training time (s, 2 CPU cores)')
   ax.set_ylabel('test PSNR at A = 0 (dB)')
-  ax.grid(alpha=0.3)
-  ax.legend(fontsize=6)
-  fig.tight_layout()
-  fig.savefig(os.path.join(out_dir, f'{name}.png'), dpi=120)
+  common.save_chart(fig, ax, os.path.join(out_dir, f'{name}.png'))
 
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--methods', default='nerf,mipnerf,nerfocus')
-  parser.add_argument('--sizes', default='small,demo')
+  parser.add_argument(
+    '--configs', default='nerf,mipnerf,ipe', help=common.CONFIGS_HELP
+  )
+  parser.add_argument(
+    '--sizes', default='small,as_configured', help=f'From {", ".join(SIZES)}.'
+  )
   parser.add_argument('--seeds', default='0')
   parser.add_argument('--stages', default='500,1500,3000,6000')
-  parser.add_argument('--base_gin', default='gin_configs/demo_ipe.gin')
   parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
   parser.add_argument('--work_dir', default='/tmp/nerfocus_bench')
-  parser.add_argument('--out', default=common.RESULTS)
-  parser.add_argument('--name', default='speed_accuracy')
+  parser.add_argument('--out', default=os.path.join(common.RESULTS, BENCHMARK))
+  parser.add_argument('--name', default=BENCHMARK)
   args = parser.parse_args()
   stages = [int(s) for s in args.stages.split(',')]
+  sizes = args.sizes.split(',')
+  unknown = [size for size in sizes if size not in SIZES]
+  if unknown:
+    parser.error(f'unknown sizes {unknown}; known: {", ".join(SIZES)}')
   os.makedirs(args.work_dir, exist_ok=True)
   results = []
-  for method in args.methods.split(','):
-    for size in args.sizes.split(','):
+  for name, config in common.parse_configs(args.configs).items():
+    for size in sizes:
       for seed in (int(s) for s in args.seeds.split(',')):
-        results.append(run_one(method, size, seed, stages, args))
+        results.append(run_one(name, config, size, seed, stages, args))
   table = [
     {
       'run': r['run'],
-      'method': r['method'],
+      'config': r['config'],
       'size': r['size'],
       'seed': r['seed'],
       'num_params': r['num_params'],
@@ -176,7 +136,7 @@ def main():
   ]
   groups = {}
   for row in table:
-    groups.setdefault((row['method'], row['size']), []).append(row['psnr'])
+    groups.setdefault((row['config'], row['size']), []).append(row['psnr'])
   spread = {
     f'{m}/{s}': {
       'mean': float(np.mean(v)),
@@ -185,16 +145,9 @@ def main():
     }
     for (m, s), v in groups.items()
   }
-  os.makedirs(args.out, exist_ok=True)
-  utils.save_json(
+  common.save_report(
     os.path.join(args.out, f'{args.name}.json'),
-    {
-      'command': ' '.join(['python'] + sys.argv),
-      'machine': common.machine(),
-      'table': table,
-      'seed_spread': spread,
-      'curves': results,
-    },
+    {'table': table, 'seed_spread': spread, 'curves': results},
   )
   plot(results, args.out, args.name)
   for row in table:

@@ -1,24 +1,28 @@
 """Stability where methods fail.
 
-  python benchmarks/stability.py [--train_dir=DIR] [--pe_dir=DIR --ipe_dir=DIR]
+  python benchmarks/stability.py [--train_dir=DIR]
+    [--nerf_dir=DIR --mipnerf_dir=DIR] [--config=ipe]
 
 1. Closed forms in float32: relative error of the frustum variances against
    a float64 reference for mip-NeRF's naive formula, mip-NeRF's stable one
    and ours, over distance and interval width (no training needed).
-2. Extreme lens values on a trained model (--train_dir): apertures from 0 to
+2. Extreme lens values on a trained model (--train_dir, trained from
+   --config: a name from common.CONFIGS or NAME=a.gin+b.gin, the default
+   config plus those overlays): apertures from 0 to
    100x the scene size and focus distances from the near bound to 1e6; counts
    non-finite pixels, and the single cone's agreement (PSNR) with brute-force
    aperture sampling (8 rays per pixel) on the same model, as the aperture
    grows past the trained kernels.
-3. Aliasing (--pe_dir, --ipe_dir): test views rendered at 1/2 and 1/4 of the
-   training resolution (wider pixel cones) against box-downsampled ground
-   truth, for a plain-PE (NeRF) and an IPE model: PE cannot widen its
-   samples and aliases. Optionally also (--nerfocus_dir) NeRFocus trained
-   from scratch and (--pe_start_dir) NeRFocus trained from the PE model's
+3. Aliasing (--nerf_dir, --mipnerf_dir): test views rendered at 1/2 and 1/4
+   of the training resolution (wider pixel cones) against box-downsampled
+   ground truth, for a plain-PE model (config 'nerf') and an IPE one
+   ('mipnerf'): PE cannot widen its samples and aliases. Optionally also
+   (--ptrained_dir) --config's P-training from scratch and
+   (--ptrained_from_nerf_dir) the same started from the NeRF model's
    parameters (Config.init_from): does training from a NeRF start inherit
-   its aliasing?
-Updates benchmarks/results/stability.json (sections not rerun are kept) and
-writes stability_*.png.
+   its aliasing? Rows are named nerf, mipnerf, CONFIG and CONFIG_from_nerf.
+Updates benchmarks/results/stability/stability.json (sections not rerun are
+kept) and writes stability_*.png beside it.
 """
 
 import argparse
@@ -32,7 +36,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
-import defocus_accuracy  # noqa: E402
+import scoring  # noqa: E402
 
 from nerfocus_jax import cli  # noqa: E402
 from nerfocus_jax import cones  # noqa: E402
@@ -42,6 +46,8 @@ from nerfocus_jax import image  # noqa: E402
 from nerfocus_jax import render  # noqa: E402
 from nerfocus_jax import renderer  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
+
+BENCHMARK = 'stability'
 
 
 def _ref_t_var(t0, t1):
@@ -101,7 +107,7 @@ def extreme_lens(config, apertures, focus_dists, k=8):
       }
       if focus < 1e3 and aperture > 0:
         acc = 0.0
-        for bundle in defocus_accuracy.aperture_sample_rays(
+        for bundle in scoring.aperture_sample_rays(
           rays, c2w, aperture, focus, k
         ):
           acc = (
@@ -214,10 +220,7 @@ def plot(report, out_dir):
   ax.set_yscale('log')
   ax.set_xlabel('distance t')
   ax.set_ylabel('relative error of Var[t] (float32)')
-  ax.legend(fontsize=6)
-  ax.grid(alpha=0.3)
-  fig.tight_layout()
-  fig.savefig(os.path.join(out_dir, 'stability_closed_form.png'), dpi=120)
+  common.save_chart(fig, ax, os.path.join(out_dir, 'stability_closed_form.png'))
   if report.get('extreme_lens'):
     fig, ax = plt.subplots(figsize=(6, 4))
     rows = [
@@ -234,64 +237,75 @@ def plot(report, out_dir):
     ax.set_xscale('log')
     ax.set_xlabel('aperture diameter (scene units)')
     ax.set_ylabel('single cone vs 8-ray aperture sampling (dB)')
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(os.path.join(out_dir, 'stability_aperture.png'), dpi=120)
+    path = os.path.join(out_dir, 'stability_aperture.png')
+    common.save_chart(fig, ax, path, fontsize=7)
 
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--gin_configs', default='gin_configs/demo_ipe.gin')
+  parser.add_argument(
+    '--config',
+    default='ipe',
+    help="--train_dir's and --ptrained_dir's config: a name from "
+    'common.CONFIGS or NAME=a.gin+b.gin, the default config plus those '
+    'overlays.',
+  )
   parser.add_argument('--data_dir', default=configs.DEMO_DATA_DIR)
   parser.add_argument('--train_dir', default=None)
-  parser.add_argument('--pe_dir', default=None)
-  parser.add_argument('--ipe_dir', default=None)
-  parser.add_argument('--nerfocus_dir', default=None)
-  parser.add_argument('--pe_start_dir', default=None)
-  parser.add_argument('--out', default=common.RESULTS)
+  # The old names of the run flags (before the config registry) still work.
+  parser.add_argument('--nerf_dir', '--pe_dir', default=None)
+  parser.add_argument('--mipnerf_dir', '--ipe_dir', default=None)
+  parser.add_argument('--ptrained_dir', '--nerfocus_dir', default=None)
+  parser.add_argument(
+    '--ptrained_from_nerf_dir', '--pe_start_dir', default=None
+  )
+  parser.add_argument('--out', default=os.path.join(common.RESULTS, BENCHMARK))
   args = parser.parse_args()
-  path = os.path.join(args.out, 'stability.json')
+  config_name, bench_config = common.parse_config(args.config)
+  layout = common.scene_layout(args.data_dir)
+  path = os.path.join(args.out, f'{BENCHMARK}.json')
   report = utils.load_json(path) if os.path.isfile(path) else {}
   commands = report.get('commands', [])
   if 'command' in report:
     commands.append(report.pop('command'))
-  command = ' '.join(['python'] + sys.argv)
+  command = common.command_line()
   report.update(
     commands=[c for c in commands if c != command] + [command],
     machine=common.machine(),
     closed_form=closed_form_errors(),
   )
+
+  def parse(bench, train_dir):
+    configs.parse_gin(
+      bench.gin_files(layout), list(bench.bindings), args.data_dir, train_dir
+    )
+    return configs.load_config()
+
   if args.train_dir:
-    configs.parse_gin([args.gin_configs], [], args.data_dir, args.train_dir)
-    config = configs.load_config()
+    config = parse(bench_config, args.train_dir)
     report['extreme_lens'] = extreme_lens(
       config,
       apertures=[0.0, 0.1, 0.3, 1.0, 4.0, 40.0, 400.0],
       focus_dists=[config.near, 4.0, config.far, 1e6],
     )
-  # (name, run directory, gin overlays) of the models scored for aliasing.
+  # (name, run directory, config) of the models scored for aliasing.
   aliasing_runs = []
-  if args.pe_dir and args.ipe_dir:
+  if args.nerf_dir and args.mipnerf_dir:
     report['aliasing'], report['aliasing_steps'] = {}, {}
     aliasing_runs += [
-      ('ipe', args.ipe_dir, []),
-      ('pe', args.pe_dir, ['gin_configs/baselines/nerf.gin']),
+      ('mipnerf', args.mipnerf_dir, common.CONFIGS['mipnerf']),
+      ('nerf', args.nerf_dir, common.CONFIGS['nerf']),
     ]
   aliasing_runs += [
-    (name, train_dir, [])
+    (name, train_dir, bench_config)
     for name, train_dir in [
-      ('nerfocus', args.nerfocus_dir),
-      ('nerfocus_from_pe', args.pe_start_dir),
+      (config_name, args.ptrained_dir),
+      (f'{config_name}_from_nerf', args.ptrained_from_nerf_dir),
     ]
     if train_dir
   ]
-  for name, train_dir, overlays in aliasing_runs:
-    configs.parse_gin(
-      [args.gin_configs] + overlays, [], args.data_dir, train_dir
-    )
-    config = configs.load_config()
-    psnrs, steps = aliasing(config, train_dir)
+  for name, train_dir, bench in aliasing_runs:
+    psnrs, steps = aliasing(parse(bench, train_dir), train_dir)
     report.setdefault('aliasing', {})[name] = psnrs
     report.setdefault('aliasing_steps', {})[name] = steps
   os.makedirs(args.out, exist_ok=True)

@@ -1,11 +1,15 @@
 """Train-step cost against the bare MLP's forward+backward at the same shapes.
 
-  python benchmarks/step_speed.py [--configs=demo,paper] [--out=DIR]
+  python benchmarks/step_speed.py [--configs=ipe,paper] [--out=DIR]
 
-For each config: train rays/s, render rays/s, and the ratio of the full
-jitted P-training step (sampling, encoding, compositing, loss, Adam) over the
-MLP alone (value_and_grad of the same MLPs on inputs of the same shapes),
-timed in the same run. Writes benchmarks/results/step_speed.json.
+For each config (names from common.CONFIGS or NAME=a.gin+b.gin, the default
+config plus those overlays; object-scene files, on synthetic rays): train
+rays/s, render rays/s, and the ratio of the full jitted P-training step
+(sampling, encoding, compositing, loss, Adam) over the MLP alone
+(value_and_grad of the same MLPs on inputs of the same shapes), timed in the
+same run. 'paper' (blender.gin) trains at --paper_batch rays. Rows of other
+configs from earlier runs are kept. Writes
+benchmarks/results/step_speed/step_speed.json.
 """
 
 import argparse
@@ -13,76 +17,37 @@ import json
 import os
 import platform
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import common  # noqa: E402
 
 from nerfocus_jax import batching  # noqa: E402
 from nerfocus_jax import configs  # noqa: E402
 from nerfocus_jax import models  # noqa: E402
 from nerfocus_jax import renderer  # noqa: E402
 from nerfocus_jax import train_utils  # noqa: E402
-from nerfocus_jax import utils  # noqa: E402
 
-CONFIGS = {
-  'demo': ['gin_configs/demo_ipe.gin'],
-  'paper': ['gin_configs/blender.gin'],
-}
+BENCHMARK = 'step_speed'
 
 
-def synthetic_rays(n, rng):
-  """Draws n random rays of an object scene (t in [2, 6], lens off)."""
-  dirs = rng.normal(size=(n, 3)).astype(np.float32)
-  dirs[:, 2] = -1.0
-  ones = np.ones((n, 1), np.float32)
-  return utils.Rays(
-    origins=rng.normal(size=(n, 3)).astype(np.float32) * 0.1,
-    directions=dirs,
-    viewdirs=dirs / np.linalg.norm(dirs, axis=-1, keepdims=True),
-    radii=ones * 1e-3,
-    near=ones * 2.0,
-    far=ones * 6.0,
-    aperture=ones * 0.0,
-    focus_dist=ones * 4.0,
-    ndc_near=ones * 0.0,
-    ndc_focal=ones * 0.0,
-  )
-
-
-def time_fn(fn, repeats):
-  """Median seconds per call of fn() (which must block), after warm-up."""
-  fn()
-  fn()
-  times = []
-  for _ in range(repeats):
-    start = time.perf_counter()
-    fn()
-    times.append(time.perf_counter() - start)
-  return float(np.median(times))
-
-
-class _Dataset:
-  """The minimum of a Dataset that create_train_state needs."""
-
-  def __init__(self, rays):
-    self.rays = rays
-
-
-def measure(name, gin_files, repeats, batch_size=None):
+def measure(name, gin_files, repeats, batch_size=None, bindings=()):
   """Times the train step, the bare MLPs and rendering for one config."""
-  bindings = [] if batch_size is None else [f'Config.batch_size = {batch_size}']
+  bindings = list(bindings)
+  if batch_size is not None:
+    bindings.append(f'Config.batch_size = {batch_size}')
   configs.parse_gin(gin_files, bindings)
   config = configs.load_config()
   batch = config.batch_size
   rng = np.random.default_rng(0)
   pool = 65536
-  rays = synthetic_rays(pool, rng)
+  rays = common.synthetic_rays(pool, rng)
   model, state, lr_fn = train_utils.create_train_state(
-    jax.random.PRNGKey(0), _Dataset(rays), config
+    jax.random.PRNGKey(0), common.RaysOnly(rays), config
   )
   kernels = len(config.blur_kernel_sizes)
   probs = np.asarray(config.blur_kernel_probs)
@@ -110,7 +75,7 @@ def measure(name, gin_files, repeats, batch_size=None):
     )
     jax.block_until_ready(stats['loss'])
 
-  step_time = time_fn(run_step, repeats)
+  step_time = common.time_fn(run_step, repeats)
 
   # The bare MLPs: the same modules, inputs of the encoded shapes.
   feat = 2 * 3 * (model.max_deg_point - model.min_deg_point)
@@ -147,7 +112,7 @@ def measure(name, gin_files, repeats, batch_size=None):
   def run_mlp():
     jax.block_until_ready(mlp_grad(all_params))
 
-  mlp_time = time_fn(run_mlp, repeats)
+  mlp_time = common.time_fn(run_mlp, repeats)
 
   render_fn = renderer.create_render_fn(model, config)
   chunk = config.render_chunk_size
@@ -156,7 +121,7 @@ def measure(name, gin_files, repeats, batch_size=None):
   def run_render():
     jax.block_until_ready(render_fn(holder['state'].params, render_rays))
 
-  render_time = time_fn(run_render, max(3, repeats // 3))
+  render_time = common.time_fn(run_render, max(3, repeats // 3))
   return {
     'config': name,
     'gin_files': gin_files,
@@ -173,22 +138,26 @@ def measure(name, gin_files, repeats, batch_size=None):
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--configs', default='demo,paper')
+  parser.add_argument(
+    '--configs', default='ipe,paper', help=common.CONFIGS_HELP
+  )
   parser.add_argument('--repeats', type=int, default=20)
   parser.add_argument('--paper_batch', type=int, default=1024)
-  parser.add_argument('--out', default='benchmarks/results')
+  parser.add_argument('--out', default=os.path.join(common.RESULTS, BENCHMARK))
   args = parser.parse_args()
   results = []
-  for name in args.configs.split(','):
+  for name, config in common.parse_configs(args.configs).items():
     batch = args.paper_batch if name == 'paper' else None
     repeats = args.repeats if name != 'paper' else max(3, args.repeats // 4)
-    result = measure(name, CONFIGS[name], repeats, batch)
-    result['command'] = ' '.join(['python'] + sys.argv)
+    result = measure(
+      name, config.gin_files('blender'), repeats, batch, config.bindings
+    )
+    result['command'] = common.command_line()
     results.append(result)
     print(json.dumps(result), flush=True)
   os.makedirs(args.out, exist_ok=True)
   # Keep the other configs' rows from earlier runs (each row is one run).
-  path = os.path.join(args.out, 'step_speed.json')
+  path = os.path.join(args.out, f'{BENCHMARK}.json')
   if os.path.isfile(path):
     with open(path) as f:
       old = json.load(f)['results']

@@ -1,10 +1,12 @@
 """Viewer latency per field: preview after a change, and the full image.
 
-  python benchmarks/viewer_latency.py [--configs=ipe,grid_means,grid]
+  python benchmarks/viewer_latency.py [--configs=ipe,default,grid_multisample]
     [--data_dir=data/validation/object_1] [--changes=8]
     [--work_dir=/tmp/nerfocus_viewer_latency]
 
-For each config: a short training run (--steps; render time does not depend
+For each config (a name from common.CONFIGS or NAME=a.gin+b.gin, the
+default config plus those overlays, on the scene's layout): a short
+training run (--steps; render time does not depend
 on the weights, only on the field and its sample counts) on the scene, then,
 in a fresh process per config, the viewer's own ProgressiveRenderer
 (nerfocus_jax/viewer.py) as view.py builds it, with every level compiled
@@ -15,7 +17,7 @@ are the seconds from the request to its preview frame and to its final
 frame, medians over --changes, with the preview level chosen, the peak
 resident memory of the process and the field's parameter count. The goal
 (issue 16) is a preview within 0.3 s. Writes
-benchmarks/results/viewer_latency.json.
+benchmarks/results/viewer_latency/viewer_latency.json.
 """
 
 import argparse
@@ -32,20 +34,11 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
-import unseen_scenes  # noqa: E402
+
+BENCHMARK = 'viewer_latency'
 
 
-def gin_files_for(name, data_dir) -> list[str]:
-  """A config of unseen_scenes.CONFIGS on the scene's layout's base config."""
-  if name not in unseen_scenes.CONFIGS:
-    raise SystemExit(
-      f'unknown config {name!r}; known: {list(unseen_scenes.CONFIGS)}'
-    )
-  layout = unseen_scenes.scene_layout(data_dir)
-  return unseen_scenes.gin_files_of(layout, unseen_scenes.CONFIGS[name])
-
-
-def measure(gin_files, data_dir, train_dir, changes) -> dict:
+def measure(gin_files, bindings, data_dir, train_dir, changes) -> dict:
   """In this process: the viewer's renderer on a trained run."""
   from nerfocus_jax import cli  # noqa: PLC0415
   from nerfocus_jax import configs  # noqa: PLC0415
@@ -55,7 +48,9 @@ def measure(gin_files, data_dir, train_dir, changes) -> dict:
   from nerfocus_jax import renderer  # noqa: PLC0415
   from nerfocus_jax import viewer  # noqa: PLC0415
 
-  configs.parse_gin(gin_files, [], data_dir=data_dir, train_dir=train_dir)
+  configs.parse_gin(
+    gin_files, list(bindings), data_dir=data_dir, train_dir=train_dir
+  )
   config = configs.load_config()
   test = datasets.load_dataset('test', config)
   mesh = parallel.make_mesh()
@@ -138,7 +133,11 @@ def measure(gin_files, data_dir, train_dir, changes) -> dict:
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--configs', default='ipe,grid_means,grid')
+  parser.add_argument(
+    '--configs',
+    default='ipe,default,grid_multisample',
+    help=common.CONFIGS_HELP,
+  )
   parser.add_argument(
     '--data_dir', default=os.path.join(common.REPO, 'data/validation/object_1')
   )
@@ -148,25 +147,35 @@ def main():
   parser.add_argument('--measure', help=argparse.SUPPRESS)
   args = parser.parse_args()
   os.chdir(common.REPO)  # gin includes are relative to the repository.
-  if args.measure:  # the child process: one config
-    gin_files = gin_files_for(args.measure, args.data_dir)
-    train_dir = os.path.join(args.work_dir, args.measure)
-    result = measure(gin_files, args.data_dir, train_dir, args.changes)
+  layout = common.scene_layout(args.data_dir)
+  if args.measure:  # the child process: one --configs entry
+    name, config = common.parse_config(args.measure)
+    train_dir = os.path.join(args.work_dir, name)
+    result = measure(
+      config.gin_files(layout),
+      config.bindings,
+      args.data_dir,
+      train_dir,
+      args.changes,
+    )
     print('RESULT ' + json.dumps(result), flush=True)
     return
   os.makedirs(args.work_dir, exist_ok=True)
   results = {}
-  for name in args.configs.split(','):
+  common.parse_configs(args.configs)  # Checks every entry first.
+  for entry in filter(None, args.configs.split(',')):
+    name, config = common.parse_config(entry)
     train_dir = os.path.join(args.work_dir, name)
     common.train(
-      gin_files_for(name, args.data_dir),
-      [f'Config.max_steps = {args.steps}', 'Config.eval_every = 0'],
+      config.gin_files(layout),
+      list(config.bindings)
+      + [f'Config.max_steps = {args.steps}', 'Config.eval_every = 0'],
       args.data_dir,
       train_dir,
       log=train_dir + '.log',
     )
     out = subprocess.run(
-      [sys.executable, __file__, f'--measure={name}']
+      [sys.executable, __file__, f'--measure={entry}']
       + [f'--data_dir={args.data_dir}', f'--changes={args.changes}']
       + [f'--work_dir={args.work_dir}'],
       check=True,
@@ -185,16 +194,16 @@ def main():
     )
   load = os.getloadavg()
   report = {
-    'command': 'python benchmarks/viewer_latency.py ' + ' '.join(sys.argv[1:]),
+    'command': common.command_line(),
     'machine': common.machine(),
     'load_average_at_end': [round(x, 2) for x in load],
     'data_dir': os.path.relpath(args.data_dir, common.REPO),
     'results': results,
   }
-  os.makedirs(common.RESULTS, exist_ok=True)
-  with open(os.path.join(common.RESULTS, 'viewer_latency.json'), 'w') as f:
+  path = os.path.join(common.results_dir(BENCHMARK), f'{BENCHMARK}.json')
+  with open(path, 'w') as f:
     json.dump(report, f, indent=2)
-  print('wrote benchmarks/results/viewer_latency.json')
+  print(f'wrote {os.path.relpath(path, common.REPO)}')
 
 
 if __name__ == '__main__':

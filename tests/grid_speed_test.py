@@ -12,12 +12,25 @@ def grid_speed():
   return load_benchmark('grid_speed')
 
 
-def test_configs_are_names_or_overlays_on_the_demo_config(grid_speed):
-  parsed = grid_speed.parse_configs('grid_k1,nop=a.gin+b.gin')
-  assert parsed['grid_k1'] == grid_speed.CONFIGS['grid_k1']
-  assert parsed['nop'] == ([grid_speed.DEMO, 'a.gin', 'b.gin'], [])
+def test_configs_are_names_or_overlays_on_the_default_config(grid_speed):
+  parsed = grid_speed.parse_configs(
+    'grid_multisample_both_passes,nop=gin_configs/baselines/mipnerf.gin',
+    'blender',
+  )
+  assert parsed['grid_multisample_both_passes'] == (
+    ['gin_configs/demo.gin', 'gin_configs/fields/grid_multisample.gin'],
+    ['Grid.coarse_multisamples = None'],
+  )
+  assert parsed['nop'] == (
+    ['gin_configs/demo.gin', 'gin_configs/baselines/mipnerf.gin'],
+    [],
+  )
+  assert grid_speed.parse_configs('ipe', 'llff')['ipe'] == (
+    ['gin_configs/llff_demo_ipe.gin'],
+    [],
+  )
   with pytest.raises(SystemExit, match='unknown config'):
-    grid_speed.parse_configs('nonesuch')
+    grid_speed.parse_configs('nonesuch', 'blender')
 
 
 def test_interleaved_rounds_alternate_and_give_paired_ratios(
@@ -41,7 +54,7 @@ def test_interleaved_rounds_alternate_and_give_paired_ratios(
 
   monkeypatch.setattr(grid_speed, 'build_step', fake_build_step)
   results = grid_speed.interleaved(
-    grid_speed.parse_configs('a=fast.gin,b=slow.gin'), 4, 3, 'data'
+    {'a': (['fast.gin'], []), 'b': (['slow.gin'], [])}, 4, 3, 'data'
   )
   # Each step runs once more when built; then rounds of 4 steps alternate.
   timed = order[2:]

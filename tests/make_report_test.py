@@ -1,5 +1,9 @@
 """benchmarks/make_report.py: sections name their results file and notes."""
 
+import fnmatch
+import glob
+import os
+
 from bench_util import load_benchmark
 import pytest
 
@@ -40,12 +44,25 @@ def _defocused_report(**extra):
   }
 
 
+def _section(make_report, report, path):
+  """The lines make_report writes for a results file at path."""
+  for section in make_report.SECTIONS:
+    if fnmatch.fnmatch(path, section.files):
+      full = os.path.join(make_report.common.RESULTS, path)
+      return make_report.render(section, report, full)
+  raise AssertionError(f'no section renders {path}')
+
+
 def test_reports_of_one_scene_get_titles_of_their_own(make_report):
-  first = make_report.defocused_training_section(
-    _defocused_report(), 'defocused_training_object_1_coc20'
+  first = _section(
+    make_report,
+    _defocused_report(),
+    'defocused_training/defocused_training_object_1_coc20.json',
   )[0]
-  other = make_report.defocused_training_section(
-    _defocused_report(), 'defocused_training_object_1_coc20_ms'
+  other = _section(
+    make_report,
+    _defocused_report(),
+    'defocused_training/defocused_training_object_1_coc20_ms.json',
   )[0]
   assert first.endswith('20 px variant)')
   assert other != first and other.endswith(
@@ -54,13 +71,89 @@ def test_reports_of_one_scene_get_titles_of_their_own(make_report):
 
 
 def test_a_defocused_report_shows_its_notes_and_gaps(make_report):
-  lines = make_report.defocused_training_section(
+  lines = _section(
+    make_report,
     _defocused_report(notes=['trained from a copy of these gin files']),
-    'defocused_training_object_1_coc20_ms',
+    'defocused_training/defocused_training_object_1_coc20_ms.json',
   )
   assert 'Note: trained from a copy of these gin files' in lines
   assert '- lens_aware - pinhole (A = 0): +3.50 dB' in lines
   assert any('gin_configs/fields/grid.gin' in line for line in lines)
+  figure = (
+    '![defocused training](benchmarks/results/defocused_training/'
+    'defocused_training_object_1_coc20_ms.png)'
+  )
+  assert figure in lines
+
+
+def test_old_names_are_shown_renamed_and_say_so(make_report):
+  report = _defocused_report(
+    notes=[
+      "lens_aware_sub4_b128 ran with 'pinhole_nop' and pinhole_nop's "
+      'steps (--runs=lens_aware_sub4_b128, runs/lens_aware_nop.gin)'
+    ],
+    gaps={'lens_aware_sub4_b128_minus_pinhole_nop_db': 1.0},
+  )
+  report['results'][0]['run'] = 'lens_aware_sub4_b128'
+  lines = _section(
+    make_report, report, 'defocused_training/defocused_training_x.json'
+  )
+  text = '\n'.join(lines)
+  assert '| lens_aware_4subapertures_batch128 |' in text
+  assert (
+    '- lens_aware_4subapertures_batch128_minus_pinhole_no_ptraining_db: '
+    '+1.00 dB' in lines
+  )
+  # Prose is renamed; a command's --flag=value and a path stay as recorded.
+  assert (
+    "Note: lens_aware_4subapertures_batch128 ran with 'pinhole_no_ptraining' "
+    "and pinhole_no_ptraining's steps (--runs=lens_aware_sub4_b128, "
+    'runs/lens_aware_nop.gin)' in lines
+  )
+  legend = [line for line in lines if line.startswith('Renamed since')]
+  assert len(legend) == 1 and 'pinhole_nop -> pinhole_no_ptraining' in legend[0]
+  # The command is as it ran.
+  assert '    python benchmarks/defocused_training.py' in lines
+
+
+def test_a_possessive_of_a_renamed_name_reads_right(make_report):
+  names = make_report.Names('unseen_scenes_900')
+  assert names.text("grid_means' steps, 'grid_means' and grid_means's") == (
+    "default's steps, 'default' and default's"
+  )
+
+
+def test_lpips_is_shown_where_a_run_has_it(make_report):
+  report = _defocused_report()
+  report['results'].append(
+    {
+      **report['results'][0],
+      'run': 'pinhole',
+      'lpips': 0.12345,
+      'defocus_lpips': 0.2,
+    }
+  )
+  lines = _section(
+    make_report, report, 'defocused_training/defocused_training_x.json'
+  )
+  rows = [line for line in lines if line.startswith('| lens_aware |')]
+  assert rows[0].endswith('| 0.9000 | - | 31.00 | 0.9000 | - |')
+  rows = [line for line in lines if line.startswith('| pinhole |')]
+  assert rows[0].endswith('| 0.9000 | 0.1235 | 31.00 | 0.9000 | 0.2000 |')
+
+
+def test_every_results_file_has_a_section(make_report):
+  results = make_report.common.RESULTS
+  rendered = {
+    path
+    for section in make_report.SECTIONS
+    for path in glob.glob(os.path.join(results, section.files))
+  }
+  json_files = set(glob.glob(os.path.join(results, '*', '*.json')))
+  # viewer_latency has no section of its own (README quotes it).
+  unrendered = {os.path.relpath(p, results) for p in json_files - rendered}
+  assert unrendered <= {'viewer_latency/viewer_latency.json'}
+  assert not glob.glob(os.path.join(results, '*.json'))
 
 
 def test_an_unseen_report_says_whose_steps_a_config_trained(make_report):

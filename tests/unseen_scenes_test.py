@@ -1,10 +1,10 @@
-"""benchmarks/unseen_scenes.py: what it reuses, and how it splits the error."""
+"""benchmarks/unseen_scenes.py: what it reuses and when it measures again."""
 
+import json
 import os
 import types
 
 from bench_util import load_benchmark
-import imageio.v3 as iio
 import numpy as np
 import pytest
 
@@ -21,26 +21,17 @@ def write(path, text):
   return str(path)
 
 
-def test_fingerprint_follows_includes_and_ignores_comments(unseen, tmp_path):
-  inner = write(tmp_path / 'inner.gin', 'Config.batch_size = 512\n')
-  outer = write(tmp_path / 'outer.gin', f"include '{inner}'\nConfig.lr = 1\n")
-  reworded = write(
-    tmp_path / 'reworded.gin',
-    f"# a new comment\n\ninclude '{inner}'\n  Config.lr = 1\n",
-  )
-  base = unseen.gin_fingerprint([outer])
-  assert unseen.gin_fingerprint([reworded]) == base
-  (tmp_path / 'inner.gin').write_text('Config.batch_size = 256\n')
-  assert unseen.gin_fingerprint([outer]) != base
-
-
 def test_the_shipped_default_and_the_ipe_mlp_differ(unseen):
-  ipe = unseen.gin_files_of('blender', unseen.CONFIGS['ipe'])
-  default = unseen.gin_files_of('blender', unseen.CONFIGS['default'])
-  assert unseen.gin_fingerprint(ipe) != unseen.gin_fingerprint(default)
-  # Two names for the same files share their calibration's meaning.
-  grid_means = unseen.gin_files_of('blender', unseen.CONFIGS['grid_means'])
-  assert unseen.gin_fingerprint(grid_means) == unseen.gin_fingerprint(default)
+  common = unseen.common
+  ipe = common.CONFIGS['ipe'].gin_files('blender')
+  default = common.CONFIGS['default'].gin_files('blender')
+  assert common.gin_fingerprint(ipe) != common.gin_fingerprint(default)
+  # An overlay that binds nothing new leaves the default's fingerprint, so
+  # its runs and calibrations are the default's.
+  same = common.parse_configs('same=gin_configs/fields/grid.gin')['same']
+  assert common.gin_fingerprint(same.gin_files('blender')) == (
+    common.gin_fingerprint(default)
+  )
 
 
 def test_calibration_is_measured_again_when_the_config_changes(
@@ -79,45 +70,17 @@ def test_a_run_dir_of_other_gin_files_is_an_error(unseen, tmp_path):
   train_dir = str(tmp_path / 'run_object_1')
   fingerprint = unseen.check_run_config(train_dir, 'run', [a])
   assert unseen.check_run_config(train_dir, 'run', [a]) == fingerprint
-  with pytest.raises(SystemExit, match='remove it or use another'):
+  # The same bindings from another file are the same config.
+  moved = write(tmp_path / 'moved.gin', '# moved\nConfig.batch_size = 512\n')
+  assert unseen.check_run_config(train_dir, 'run', [moved]) == fingerprint
+  with pytest.raises(SystemExit, match='remove it or use another') as error:
     unseen.check_run_config(train_dir, 'run', [b])
+  assert fingerprint in str(error.value) and a in str(error.value)
+  with pytest.raises(SystemExit, match='remove it or use another'):
+    unseen.check_run_config(train_dir, 'run', [a], ['Config.batch_size = 1024'])
   legacy = tmp_path / 'legacy_object_1'
   legacy.mkdir()
   assert unseen.check_run_config(str(legacy), 'legacy', [b]) != fingerprint
-
-
-def test_depth_edges_mark_silhouettes_and_jumps_but_not_slopes(unseen):
-  depth = np.full((20, 30), np.nan)
-  depth[5:15, 5:12] = 2.0  # an object against no surface
-  depth[5:15, 12:20] = np.linspace(2.0, 2.1, 8)  # a gentle slope beside it
-  depth[5:15, 20:25] = 3.0  # a 43 % jump behind the slope's end
-  edges = unseen.depth_edges(depth, width=1, jump=0.1)
-  # The silhouette's outline, 1 px either side.
-  assert edges[4, 8] and edges[5, 8] and edges[6, 8]
-  assert not edges[7, 8] and not edges[2, 8]
-  # The slope (1.4 % per pixel) is no edge; the jump at column 19/20 is.
-  assert not edges[10, 14] and not edges[10, 17]
-  assert edges[10, 18] and edges[10, 19] and edges[10, 20] and edges[10, 21]
-  assert not edges[10, 22]
-  assert not edges[0, 0]
-
-
-def test_region_scores_pool_the_error_by_region(unseen, tmp_path):
-  depth = np.full((1, 16, 16), np.nan)
-  depth[0, 4:12, 4:12] = 2.0
-  truth = np.zeros((1, 16, 16, 3), np.float32)
-  render = np.zeros((16, 16, 3), np.float32)
-  edges = unseen.depth_edges(depth[0])
-  render[edges] = 0.2  # edge error 0.04 -> 13.98 dB, surfaces exact
-  step_dir = tmp_path / 'eval' / 'step_7'
-  step_dir.mkdir(parents=True)
-  iio.imwrite(step_dir / 'r_0.png', np.round(render * 255).astype(np.uint8))
-  test = types.SimpleNamespace(depths=depth, names=['r_0.png'], images=truth)
-  scores = unseen.region_scores(str(tmp_path), 7, test, str(tmp_path))
-  assert scores['a0_edge_psnr'] == pytest.approx(-10 * np.log10(0.04))
-  assert scores['a0_surface_psnr'] == np.inf
-  inner = np.isfinite(depth[0]) & ~edges
-  assert scores['a0_surface_fraction'] == inner.sum() / 256
 
 
 def test_reuse_only_skips_a_missing_run_and_creates_nothing(unseen, tmp_path):
@@ -128,7 +91,8 @@ def test_reuse_only_skips_a_missing_run_and_creates_nothing(unseen, tmp_path):
     reuse_only=True,
     steps_as=None,
   )
-  assert unseen.run_one('default', [], 'object_1', args) is None
+  default = unseen.common.CONFIGS['default']
+  assert unseen.run_one('default', default, 'object_1', args) is None
   assert os.listdir(tmp_path) == []
 
 
@@ -147,3 +111,69 @@ def test_a_finished_run_is_trained_on_only_at_its_own_steps_frac(unseen):
   # --reuse_only reports whatever finished at the budget, steps and all.
   assert unseen.reusable(partner, args(1.0, reuse_only=True))
   assert not unseen.reusable(partner, args(0.7, True, budget_s=900.0))
+
+
+def _finished_run(unseen, tmp_path, **result):
+  """A work dir with a finished default run on object_1, as run_one left it."""
+  data_root = os.path.join(REPO, 'data', 'validation')
+  train_dir = tmp_path / 'default_object_1'
+  default = unseen.common.CONFIGS['default']
+  unseen.check_run_config(
+    str(train_dir), 'default', default.gin_files('blender')
+  )
+  record = {'scene': 'object_1', 'budget_s': 300.0, 'steps': 3300, 'psnr': 30.0}
+  record.update(result)
+  (train_dir / 'unseen_result.json').write_text(json.dumps(record))
+  return types.SimpleNamespace(
+    data_root=data_root,
+    work_dir=str(tmp_path),
+    budget_s=300.0,
+    reuse_only=True,
+    steps_as=None,
+    steps_frac=1.0,
+  )
+
+
+def test_a_run_scored_before_lpips_is_evaluated_again_for_it(
+  unseen, tmp_path, monkeypatch
+):
+  args = _finished_run(unseen, tmp_path, a0_edge_psnr=25.0)
+  evals = []
+
+  def fake_run_eval(gin_files, bindings, _data_dir, _train_dir, defocus=False):
+    evals.append((gin_files, bindings, defocus))
+    return {'psnr': 30.5, 'lpips': 0.05, 'defocus': {'lpips': 0.07}}
+
+  monkeypatch.setattr(unseen.common, 'has_checkpoint', lambda _: True)
+  monkeypatch.setattr(unseen.common, 'run_eval', fake_run_eval)
+  default = unseen.common.CONFIGS['default']
+  result = unseen.run_one('default', default, 'object_1', args)
+  assert (result['lpips'], result['defocus_lpips']) == (0.05, 0.07)
+  assert result['psnr'] == 30.0  # The recorded scores stay.
+  assert evals[0][2] and 'Config.max_steps = 3300' in evals[0][1]
+  # Written back: the next rescoring evaluates nothing.
+  unseen.run_one('default', default, 'object_1', args)
+  assert len(evals) == 1
+
+
+def test_a_run_without_its_checkpoint_keeps_no_lpips(unseen, tmp_path):
+  args = _finished_run(unseen, tmp_path, a0_edge_psnr=25.0)
+  default = unseen.common.CONFIGS['default']
+  result = unseen.run_one('default', default, 'object_1', args)
+  assert 'lpips' not in result
+  summary = unseen.summarise([result, {**result, 'lpips': None}])
+  assert np.isnan(summary['lpips']['mean'])
+  assert summary['psnr']['mean'] == 30.0
+
+
+def test_a_run_of_another_config_is_an_error_on_reuse(unseen, tmp_path):
+  args = _finished_run(unseen, tmp_path)
+  ipe = unseen.common.CONFIGS['ipe']
+  (tmp_path / 'ipe_object_1').mkdir()
+  os.rename(
+    tmp_path / 'default_object_1' / unseen.RUN_CONFIG,
+    tmp_path / 'ipe_object_1' / unseen.RUN_CONFIG,
+  )
+  (tmp_path / 'ipe_object_1' / 'unseen_result.json').write_text('{}')
+  with pytest.raises(SystemExit, match='was trained from .*demo.gin'):
+    unseen.run_one('ipe', ipe, 'object_1', args)
