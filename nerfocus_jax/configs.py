@@ -297,19 +297,45 @@ def parse_gin(
     bindings.append(f'Config.data_dir = {data_dir!r}')
   if train_dir is not None:
     bindings.append(f'Config.train_dir = {train_dir!r}')
-  for path in gin_configs:
-    if not os.path.isfile(path):
-      raise ConfigError(f'gin config file not found: {path}')
+  gin_configs = [_find_gin_file(path) for path in gin_configs]
   gin.clear_config()
-  # So `include 'gin_configs/x.gin'` works from any working directory.
+  # Includes name files relative to the repository ('gin_configs/x.gin'), a
+  # user's own relative to the working directory. gin tries the working
+  # directory first, and there its Python-path reader fails (a TypeError)
+  # on 'gin_configs' when the repository is on sys.path as a namespace
+  # package: parse from the repository, with the user's directory searched
+  # after it.
+  here = os.getcwd()
   gin.add_config_file_search_path(REPO_DIR)
+  gin.add_config_file_search_path(here)
   try:
+    os.chdir(REPO_DIR)
     gin.parse_config_files_and_bindings(
       gin_configs, bindings, skip_unknown=False
     )
   except (OSError, ValueError, KeyError, SyntaxError) as e:
     first_line = str(e).strip().splitlines()[0] if str(e).strip() else repr(e)
     raise ConfigError(f'bad gin config or binding: {first_line}') from e
+  finally:
+    os.chdir(here)
+
+
+def _find_gin_file(path: str) -> str:
+  """The absolute path of a gin file given on the command line.
+
+  A relative path that is not below the working directory is taken
+  relative to the repository (where gin_configs/ lives), as Config.data_dir
+  is.
+
+  Raises:
+    ConfigError: the file exists in neither place.
+  """
+  if os.path.isfile(path):
+    return os.path.abspath(path)
+  in_repo = os.path.join(REPO_DIR, path)
+  if not os.path.isabs(path) and os.path.isfile(in_repo):
+    return in_repo
+  raise ConfigError(f'gin config file not found: {path}')
 
 
 def load_config(save_dir: Optional[str] = None) -> Config:

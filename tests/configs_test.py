@@ -108,3 +108,20 @@ def test_load_config_writes_operative_config(tmp_path):
   configs.load_config(save_dir=str(tmp_path))
   text = (tmp_path / 'config.gin').read_text()
   assert 'max_steps = 7' in text
+
+
+def test_configs_parse_from_any_working_directory(tmp_path, monkeypatch):
+  """`python /path/to/repo/train.py` from elsewhere: the repository is on
+  sys.path (gin_configs a namespace package there) and the working
+  directory holds none of the includes; a user's own gin file there may
+  include another beside it."""
+  monkeypatch.syspath_prepend(configs.REPO_DIR)
+  monkeypatch.chdir(tmp_path)
+  (tmp_path / 'steps.gin').write_text('Config.max_steps = 7\n')
+  (tmp_path / 'mine.gin').write_text("include 'steps.gin'\n")
+  configs.parse_gin(['gin_configs/llff_demo.gin', 'mine.gin'], None)
+  config = configs.load_config()
+  assert config.use_ndc and config.max_steps == 7
+  assert os.getcwd() == str(tmp_path)
+  with pytest.raises(configs.ConfigError, match='not found: nope.gin'):
+    configs.parse_gin(['nope.gin'], None)
