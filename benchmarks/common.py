@@ -13,7 +13,10 @@ import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
+from typing import Any
+from typing import Optional
 
 import gin
 import jax
@@ -24,8 +27,12 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(REPO, 'benchmarks', 'results')
 sys.path.insert(0, REPO)
 
+from nerfocus_jax import batching  # noqa: E402
+from nerfocus_jax import cli  # noqa: E402
 from nerfocus_jax import configs  # noqa: E402
+from nerfocus_jax import datasets  # noqa: E402
 from nerfocus_jax import models  # noqa: E402, F401 (gin configurables)
+from nerfocus_jax import train_utils  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
 
@@ -262,6 +269,73 @@ class RaysOnly:
 
   def __init__(self, rays: utils.Rays):
     self.rays = rays
+
+
+@dataclasses.dataclass
+class StepRunner:
+  """A config's jitted train step on a scene's rays, compiled and warm.
+
+  Attributes:
+    run: run() takes one step (a fresh batch of pixels) and blocks.
+    holder: {'state', 'rng', 'step'}: the state run() updates.
+    train_step: the jitted step, train_step(rng, state, data, indices).
+    model: the Model.
+    config: the Config.
+    data: the device-resident batching.TrainData.
+    sizing: the grid sizing (cli.configure_grid), or None.
+  """
+
+  run: Callable[[], None]
+  holder: dict
+  train_step: Callable
+  model: Any
+  config: Any
+  data: Any
+  sizing: Optional[dict]
+
+  def indices(self, step: int) -> np.ndarray:
+    """Step's pixel indices (run() draws the same ones)."""
+    num_pixels = self.data.rays.origins.shape[0]
+    return np.random.default_rng([0, step]).integers(
+      0, num_pixels, self.config.batch_size, np.int32
+    )
+
+
+def build_step(gin_files, bindings, data_dir) -> StepRunner:
+  """One config's jitted train step on a scene's rays, compiled.
+
+  The step is compiled here, while this config's gin bindings are the
+  parsed ones, and taken once.
+  """
+  with tempfile.TemporaryDirectory() as tmp:
+    configs.parse_gin(gin_files, bindings, data_dir=data_dir, train_dir=tmp)
+    config = configs.load_config()
+    dataset = datasets.load_dataset('train', config)
+    sizing = cli.configure_grid(config, dataset, write=True)
+    model, state, lr_fn = train_utils.create_train_state(
+      jax.random.PRNGKey(0), dataset, config
+    )
+    data = jax.device_put(batching.make_train_data(dataset, config))
+  train_step = jax.jit(
+    train_utils.create_train_step(
+      model, dataclasses.replace(config, disable_jit=True), lr_fn
+    )
+  )
+  holder = {'state': state, 'rng': jax.random.PRNGKey(1), 'step': 0}
+  runner = StepRunner(
+    lambda: None, holder, train_step, model, config, data, sizing
+  )
+
+  def run_step():
+    holder['step'] += 1
+    holder['state'], stats, holder['rng'] = train_step(
+      holder['rng'], holder['state'], data, runner.indices(holder['step'])
+    )
+    jax.block_until_ready(stats['loss'])
+
+  runner.run = run_step
+  run_step()
+  return runner
 
 
 def has_checkpoint(train_dir: str) -> bool:

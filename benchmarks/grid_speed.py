@@ -58,7 +58,6 @@ import os
 import platform
 import resource
 import sys
-import tempfile
 import time
 
 import jax
@@ -69,14 +68,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
 
-from nerfocus_jax import batching  # noqa: E402
-from nerfocus_jax import cli  # noqa: E402
 from nerfocus_jax import configs  # noqa: E402
-from nerfocus_jax import datasets  # noqa: E402
 from nerfocus_jax import grid  # noqa: E402
 from nerfocus_jax import models  # noqa: E402
 from nerfocus_jax import renderer  # noqa: E402
-from nerfocus_jax import train_utils  # noqa: E402
 
 BENCHMARK = 'grid_speed'
 
@@ -168,44 +163,9 @@ def field_fwd_bwd(model, params, batch, rng):
 
 
 def build_step(gin_files, bindings, data_dir):
-  """One config's jitted train step on a scene's rays, compiled.
-
-  Returns (run_step, holder, model, config, data, sizing): run_step() takes
-  one step and blocks; holder keeps the state. The step is compiled here,
-  while this config's gin bindings are the parsed ones.
-  """
-  with tempfile.TemporaryDirectory() as tmp:
-    configs.parse_gin(gin_files, bindings, data_dir=data_dir, train_dir=tmp)
-    config = configs.load_config()
-    dataset = datasets.load_dataset('train', config)
-    sizing = cli.configure_grid(config, dataset, write=True)
-    model, state, lr_fn = train_utils.create_train_state(
-      jax.random.PRNGKey(0), dataset, config
-    )
-    data = jax.device_put(batching.make_train_data(dataset, config))
-  batch = config.batch_size
-  train_step = jax.jit(
-    train_utils.create_train_step(
-      model,
-      config.__class__(**{**config.__dict__, 'disable_jit': True}),
-      lr_fn,
-    )
-  )
-  num_pixels = data.rays.origins.shape[0]
-  holder = {'state': state, 'rng': jax.random.PRNGKey(1), 'step': 0}
-
-  def run_step():
-    holder['step'] += 1
-    indices = np.random.default_rng([0, holder['step']]).integers(
-      0, num_pixels, batch, np.int32
-    )
-    holder['state'], stats, holder['rng'] = train_step(
-      holder['rng'], holder['state'], data, indices
-    )
-    jax.block_until_ready(stats['loss'])
-
-  run_step()
-  return run_step, holder, model, config, data, sizing
+  """common.build_step as (run_step, holder, model, config, data, sizing)."""
+  step = common.build_step(gin_files, bindings, data_dir)
+  return step.run, step.holder, step.model, step.config, step.data, step.sizing
 
 
 def measure(name, gin_files, bindings, repeats, data_dir, render_chunk):

@@ -205,6 +205,28 @@ def step_speed_section(report, result):
   return lines + ['']
 
 
+def step_profile_section(report, result):
+  """Where the train step's time goes, by part, per config."""
+  lines = []
+  for r in report['results']:
+    lines += [
+      f'{result.names(r["config"])} on `{r["data_dir"]}` '
+      f'({r["num_params"]:,} params, batch {r["batch_size"]}, samples '
+      f'{"+".join(str(n) for n in r["num_samples"])}, {r["devices"]} '
+      f'device(s)): {r["step_s"] * 1e3:.1f} ms per step.',
+      '',
+      '| part | forward ms | backward ms | share |',
+      '|---|---|---|---|',
+    ]
+    for part, p in r['parts'].items():
+      lines.append(
+        f'| {part} | {p["forward_s"] * 1e3:.1f} | '
+        f'{p["backward_s"] * 1e3:.1f} | {p["share"]:.0%} |'
+      )
+    lines.append('')
+  return lines
+
+
 def grid_speed_section(report, result):
   """The grid field's step against its own forward+backward, beside IPE."""
   lines = [
@@ -750,6 +772,11 @@ SECTIONS = (
     'Train step against the bare MLP',
     'step_speed/step_speed.json',
     step_speed_section,
+  ),
+  Section(
+    'Where the train step spends its time ({stem})',
+    'step_profile/step_profile*.json',
+    step_profile_section,
   ),
   Section(
     'Grid field speed against the IPE MLP',
