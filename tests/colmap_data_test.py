@@ -18,20 +18,16 @@ from nerfocus_jax import datasets
 
 sys.path.insert(0, os.path.join(configs.REPO_DIR, 'tools'))
 import export_capture  # noqa: E402
+import scene_fixtures  # noqa: E402
 
 RAY_KEYS = ('origins', 'directions', 'viewdirs', 'radii')
 
 
-def _config(data_dir, **kwargs):
-  kwargs.setdefault('blur_kernel_sizes', (1,))
-  kwargs.setdefault('blur_kernel_probs', (1.0,))
-  return configs.Config(data_dir=str(data_dir), **kwargs)
+_config = scene_fixtures.plain_config
 
 
 def _load(data_dir, split='test', **kwargs):
-  return datasets.load_dataset(
-    split, _config(data_dir, dataset_loader='colmap', **kwargs)
-  )
+  return scene_fixtures.load_split('colmap', data_dir, split, **kwargs)
 
 
 def _blender_rays_by_name(tiny_scene):

@@ -58,24 +58,20 @@ def test_monte_carlo_moments(lens_model, where):
     jnp.array([t_focus]),
     lens_model,
   )
-  mean, cov = render.composite_frustum_to_gaussian(
-    jnp.array(d, jnp.float32),
-    jnp.array([t0]),
-    jnp.array([t1]),
-    profile,
-    diag=False,
+  (mean, cov), (_, cov_diag) = (
+    render.composite_frustum_to_gaussian(
+      jnp.array(d, jnp.float32),
+      jnp.array([t0]),
+      jnp.array([t1]),
+      profile,
+      diag=diag,
+    )
+    for diag in (False, True)
   )
   np.testing.assert_allclose(mean[0], mc_mean, atol=2e-3, rtol=0)
   scale = np.abs(mc_cov).max()
   np.testing.assert_allclose(cov[0], mc_cov, atol=1e-2 * scale, rtol=0)
   # The diagonal path equals the diagonal of the full covariance.
-  _, cov_diag = render.composite_frustum_to_gaussian(
-    jnp.array(d, jnp.float32),
-    jnp.array([t0]),
-    jnp.array([t1]),
-    profile,
-    diag=True,
-  )
   np.testing.assert_allclose(cov_diag[0], np.diag(cov[0]), rtol=1e-5)
 
 

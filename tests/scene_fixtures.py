@@ -6,6 +6,9 @@ import os
 import imageio.v3 as iio
 import numpy as np
 
+from nerfocus_jax import configs
+from nerfocus_jax import datasets
+
 CAMERA_ANGLE_X = 0.69
 
 
@@ -114,3 +117,17 @@ def make_tiny_blender_scene(
           {'camera_angle_x': CAMERA_ANGLE_X, 'frames': defocus_frames}, f
         )
   return path
+
+
+def plain_config(data_dir, **kwargs):
+  """A Config of data_dir without P-training (one sharp kernel)."""
+  kwargs.setdefault('blur_kernel_sizes', (1,))
+  kwargs.setdefault('blur_kernel_probs', (1.0,))
+  return configs.Config(data_dir=str(data_dir), **kwargs)
+
+
+def load_split(loader, data_dir, split='test', **kwargs):
+  """A split of data_dir read by the named loader, under plain_config."""
+  return datasets.load_dataset(
+    split, plain_config(data_dir, dataset_loader=loader, **kwargs)
+  )

@@ -26,16 +26,11 @@ DIST = (-0.08, 0.02, 0.004, -0.003)
 RAY_KEYS = ('origins', 'directions', 'viewdirs', 'radii')
 
 
-def _config(data_dir, **kwargs):
-  kwargs.setdefault('blur_kernel_sizes', (1,))
-  kwargs.setdefault('blur_kernel_probs', (1.0,))
-  return configs.Config(data_dir=str(data_dir), **kwargs)
+_config = scene_fixtures.plain_config
 
 
 def _load(data_dir, split='test', **kwargs):
-  return datasets.load_dataset(
-    split, _config(data_dir, dataset_loader='transforms', **kwargs)
-  )
+  return scene_fixtures.load_split('transforms', data_dir, split, **kwargs)
 
 
 def _camera_dirs(ds):
