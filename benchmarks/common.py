@@ -99,6 +99,8 @@ CONFIGS = {
   ),
   'grid_wide': DEFAULT.plus(_gin('fields/grid_wide.gin')),
   'grid_cross_section': DEFAULT.plus(_gin('fields/grid_cross_section.gin')),
+  # The finest level at 2 cells per pixel (Grid.cells_per_pixel).
+  'grid_nyquist': DEFAULT.plus(_gin('fields/grid_nyquist.gin')),
   'ipe': IPE,
   'ipe_anneal': IPE.plus(ANNEAL),
   # mip-NeRF: the IPE MLP without P-training.

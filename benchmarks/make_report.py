@@ -227,6 +227,24 @@ def step_profile_section(report, result):
   return lines
 
 
+def grid_sizing_section(report, result):
+  """The sizing rule's finest resolution and table at several image sizes."""
+  del result
+  lines = [
+    '| scene | image | cells per pixel (rule) | finest resolution | cells '
+    'per finest pixel | table |',
+    '|---|---|---|---|---|---|',
+  ]
+  for r in report['rows']:
+    rule = r['cells_per_pixel'] or 'one per mean spacing'
+    lines.append(
+      f'| {r["layout"]} | {r["width"]} x {r["height"]} | {rule} | '
+      f'{r["max_resolution"]} | {r["cells_per_finest_pixel"]:.2f} | '
+      f'2^{r["log2_table_size"]} |'
+    )
+  return lines + ['']
+
+
 def grid_speed_section(report, result):
   """The grid field's step against its own forward+backward, beside IPE."""
   lines = [
@@ -777,6 +795,11 @@ SECTIONS = (
     'Where the train step spends its time ({stem})',
     'step_profile/step_profile*.json',
     step_profile_section,
+  ),
+  Section(
+    'The grid sizing rule on images of several sizes',
+    'grid_sizing/grid_sizing.json',
+    grid_sizing_section,
   ),
   Section(
     'Grid field speed against the IPE MLP',

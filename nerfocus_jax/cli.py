@@ -203,6 +203,11 @@ def _size_grid_for(
     only their own process's cameras).
   """
   c2w = np.asarray(dataset.camtoworlds)
+  spacing = None
+  if grid.cells_per_pixel is not None:
+    spacing = grid_sizing.finest_pixel_spacing(
+      dataset.rays.origins, dataset.rays.directions, config.use_ndc
+    )
   sizing = grid_sizing.sizing_from_scene(
     camera_centers=c2w[:, :3, 3],
     camera_axes=-c2w[:, :3, 2],
@@ -214,6 +219,8 @@ def _size_grid_for(
     min_resolution=grid.min_resolution,
     max_log2_table_size=grid.max_log2_table_size,
     table_factor=grid.table_factor,
+    cells_per_pixel=grid.cells_per_pixel,
+    pixel_spacing=spacing,
   )
   if jax.process_count() > 1:
     flat = np.array(

@@ -7,12 +7,16 @@ The rule, from explicit scene quantities (no gin, no files):
   a camera, so content towards a camera is at most that far from the
   centre. If that is not positive (cameras not around the content), the
   half side is max_i |c_i - centre| + far, the reach of every ray.
-* finest resolution: one cell per pixel spacing at the nearest depth in the
-  box. The pixel spacing is sqrt(3) times mip-NeRF's base radius
-  (r0 = dx 2 / sqrt(12)); at depth t_min = max(near, the nearest camera's
-  distance to the box) a cone's spacing is sqrt(3) r0 t_min (a cylinder's,
-  in NDC, sqrt(3) r0). So n_max = ceil(2 h / spacing), at least
-  min_resolution: finer cells are never seen by a training pixel.
+* finest resolution: c cells per pixel spacing at the nearest depth in the
+  box, n_max = ceil(2 h c / spacing) and at least min_resolution. At depth
+  t_min = max(near, the nearest camera's distance to the box) a cone's
+  spacing is s t_min (a cylinder's, in NDC, s), s the spacing at unit depth.
+  With cells_per_pixel = None (one cell per pixel), s is sqrt(3) times
+  mip-NeRF's base radius (r0 = dx 2 / sqrt(12)): the mean of the two pixel
+  spacings. With cells_per_pixel = c, s is the finest spacing of the
+  training rays along either image axis (finest_pixel_spacing), so c = 2
+  samples a texture of 1-pixel stripes at its Nyquist rate in both
+  directions, also where NDC or non-square pixels make the two differ.
 * table: T = 2^ceil(log2(c n_max^2)), at most 2^max_log2_table_size. A
   surface crossing the box touches about n_max^2 vertices of the finest
   level per box-face area; the table holds c entries per such vertex
@@ -24,6 +28,7 @@ The rule, from explicit scene quantities (no gin, no files):
 
 import math as pymath
 from typing import Any
+from typing import Optional
 
 import numpy as np
 
@@ -107,6 +112,38 @@ def metric_box(
   return center, half, t_min
 
 
+def _median_step(x: np.ndarray, axis: int) -> float:
+  """Median distance between neighbours of an [..., H, W, 3] grid of points."""
+  steps = np.linalg.norm(np.diff(x, axis=axis), axis=-1)
+  return float(np.median(steps))
+
+
+def finest_pixel_spacing(
+  origins: np.ndarray, directions: np.ndarray, use_ndc: bool
+) -> float:
+  """The finest pixel spacing of image rays at unit depth, along either axis.
+
+  Metric rays have directions whose depth component is 1 (t is depth), so
+  neighbouring directions are one pixel apart at unit depth; NDC rays of
+  one camera are parallel, so their origins are.
+
+  Args:
+    origins: [N, H, W, 3] ray origins of whole images (H, W >= 2).
+    directions: [N, H, W, 3] their unnormalised directions.
+    use_ndc: the rays are in NDC.
+
+  Returns:
+    The smaller of the median row and column spacings (world or NDC units).
+  """
+  points = np.asarray(origins if use_ndc else directions, np.float64)
+  if points.ndim != 4 or min(points.shape[1:3]) < 2:
+    raise ValueError(
+      f'pixel spacing needs [N, H, W, 3] rays of whole images, got '
+      f'{points.shape}'
+    )
+  return min(_median_step(points, 1), _median_step(points, 2))
+
+
 def sizing_from_scene(
   camera_centers: np.ndarray,
   camera_axes: np.ndarray,
@@ -118,6 +155,8 @@ def sizing_from_scene(
   min_resolution: int,
   max_log2_table_size: int,
   table_factor: float = 4.0,
+  cells_per_pixel: Optional[float] = None,
+  pixel_spacing: Optional[float] = None,
 ) -> dict[str, Any]:
   """Sizes a grid by the scene (the module docstring states the rule).
 
@@ -132,11 +171,15 @@ def sizing_from_scene(
     min_resolution: the coarsest level's resolution.
     max_log2_table_size: the cap on log2 T.
     table_factor: c, table entries per finest-level vertex of a box face.
+    cells_per_pixel: finest cells per pixel spacing (then pixel_spacing is
+      needed), or None: one per mean spacing, sqrt(3) min_radius.
+    pixel_spacing: finest_pixel_spacing of the training rays.
 
   Returns:
     A dict with box_center (a tuple), box_half_size, max_resolution,
-    log2_table_size (SIZED_KEYS), and for the log the table_factor and the
-    intermediate t_min and cell (the finest cell's side).
+    log2_table_size (SIZED_KEYS), and for the log the table_factor, the
+    intermediate t_min and cell (the finest cell's side) and, where given,
+    cells_per_pixel and pixel_spacing.
   """
   if ray_shape not in cones.RAY_SHAPES:
     raise ValueError(
@@ -150,11 +193,19 @@ def sizing_from_scene(
     center, half, t_min = metric_box(camera_centers, camera_axes, near, far)
   if ray_shape == 'cylinder':
     t_min = 1.0
-  cell = np.sqrt(3) * min_radius * t_min
+  if cells_per_pixel is None:
+    cell = np.sqrt(3) * min_radius * t_min
+  elif not (cells_per_pixel > 0 and pixel_spacing and pixel_spacing > 0):
+    raise ValueError(
+      'grid sizing needs cells_per_pixel > 0 and a pixel spacing > 0, got '
+      f'{cells_per_pixel} and {pixel_spacing}'
+    )
+  else:
+    cell = pixel_spacing * t_min / cells_per_pixel
   # (The relative 1e-9 keeps float noise from adding a level's cell.)
   max_res = max(min_resolution, int(np.ceil(2 * half / cell * (1 - 1e-9))))
   log2_t = int(np.log2(table_entries_for(max_res, table_factor)))
-  return {
+  sizing = {
     'box_center': tuple(float(c) for c in center),
     'box_half_size': float(half),
     'max_resolution': int(max_res),
@@ -163,6 +214,9 @@ def sizing_from_scene(
     't_min': float(t_min),
     'cell': float(cell),
   }
+  if cells_per_pixel is not None:
+    sizing.update(cells_per_pixel=cells_per_pixel, pixel_spacing=pixel_spacing)
+  return sizing
 
 
 def sizing_bindings(sizing: dict[str, Any]) -> dict[str, Any]:

@@ -101,6 +101,9 @@ class Grid(nn.Module):
     max_log2_table_size: the cap on log2_table_size when scene sized.
     table_factor: the sizing rule's table entries per finest-level vertex
       of a box face (grid_sizing.sizing_from_scene), when scene sized.
+    cells_per_pixel: the sizing rule's finest cells per pixel spacing at the
+      nearest depth (2: Nyquist for 1-pixel textures), when scene sized;
+      None: one per mean pixel spacing.
     num_features: F, features per entry.
     min_resolution: the coarsest level's cells per box side.
     max_resolution: the finest level's cells per box side.
@@ -130,6 +133,7 @@ class Grid(nn.Module):
   log2_table_size: int = 14
   max_log2_table_size: int = 15
   table_factor: float = 4.0
+  cells_per_pixel: Optional[float] = None
   num_features: int = 2
   min_resolution: int = 16
   max_resolution: int = 256

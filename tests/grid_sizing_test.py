@@ -51,3 +51,64 @@ def test_sizing_table_factor_and_cap():
   assert capped['log2_table_size'] == 17
   with pytest.raises(ValueError, match='table_factor'):
     grid_sizing.sizing_from_scene(*args, 17, table_factor=0.0)
+
+
+def _pinhole_rays(width, height, focal):
+  """[1, H, W, 3] origins and directions (depth 1) of one camera at 0."""
+  x, y = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+  dirs = np.stack(
+    [(x - width / 2) / focal, -(y - height / 2) / focal, -np.ones_like(x)], -1
+  )
+  return np.zeros_like(dirs)[None], dirs[None]
+
+
+def test_finest_pixel_spacing_of_metric_and_ndc_rays():
+  origins, dirs = _pinhole_rays(160, 120, focal=100.0)
+  np.testing.assert_allclose(
+    grid_sizing.finest_pixel_spacing(origins, dirs, False), 1 / 100
+  )
+  # NDC origins of a 160 x 120 image span [-1, 1] in x and y: pixels are
+  # 2 / 160 wide and 2 / 120 high; the finer one counts.
+  x, y = np.meshgrid(np.linspace(-1, 1, 161)[:-1], np.linspace(-1, 1, 121)[:-1])
+  ndc = np.stack([x, y, -np.ones_like(x)], -1)[None]
+  np.testing.assert_allclose(
+    grid_sizing.finest_pixel_spacing(ndc, ndc, True), 2 / 160
+  )
+  with pytest.raises(ValueError, match='whole images'):
+    grid_sizing.finest_pixel_spacing(ndc[0], ndc[0], True)
+
+
+def test_two_cells_per_pixel_sample_one_pixel_stripes_at_nyquist():
+  dirs = np.random.default_rng(5).normal(size=(20, 3))
+  centers = 4 * dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
+  r0 = 2 / np.sqrt(12) / 100
+  args = (centers, -centers, 2.0, 6.0, r0, 'cone', False, 16, 15)
+  one = grid_sizing.sizing_from_scene(*args)
+  same = grid_sizing.sizing_from_scene(
+    *args, cells_per_pixel=1.0, pixel_spacing=np.sqrt(3) * r0
+  )
+  two = grid_sizing.sizing_from_scene(
+    *args, cells_per_pixel=2.0, pixel_spacing=np.sqrt(3) * r0
+  )
+  assert same['max_resolution'] == one['max_resolution'] == 200
+  assert two['max_resolution'] == 400
+  # The finest cell is half a pixel at the nearest depth.
+  np.testing.assert_allclose(two['cell'], 0.5 * 2.0 / 100)
+  assert 'cells_per_pixel' not in one and two['cells_per_pixel'] == 2.0
+  # In NDC (cylinders, unit depth) the finer pixel axis rules.
+  ndc = grid_sizing.sizing_from_scene(
+    centers,
+    -centers,
+    0.0,
+    1.0,
+    r0,
+    'cylinder',
+    True,
+    16,
+    15,
+    cells_per_pixel=2.0,
+    pixel_spacing=2 / 160,
+  )
+  assert ndc['max_resolution'] == 320
+  with pytest.raises(ValueError, match='pixel spacing'):
+    grid_sizing.sizing_from_scene(*args, cells_per_pixel=2.0)

@@ -210,6 +210,22 @@ def test_grid_table_factor_binding_sizes_the_table(debug_config):
   )
 
 
+def test_grid_cells_per_pixel_binding_refines_the_finest_level(debug_config):
+  """Grid.cells_per_pixel = 2 halves the finest cell against one per pixel
+  (on the tiny scene's square pixels the two spacings agree)."""
+  sizes = []
+  for extra in ((), ('Grid.cells_per_pixel = 2.0',)):
+    config = debug_config(*_GRID_BINDINGS, 'Grid.min_resolution = 1', *extra)
+    os.makedirs(config.train_dir, exist_ok=True)
+    path = os.path.join(config.train_dir, cli.GRID_SIZING_FILE)
+    if os.path.isfile(path):
+      os.remove(path)
+    train = datasets.load_dataset('train', config)
+    sizes.append(cli.configure_grid(config, train, write=True))
+  np.testing.assert_allclose(sizes[1]['cell'], sizes[0]['cell'] / 2, rtol=1e-4)
+  assert sizes[1]['max_resolution'] >= 2 * sizes[0]['max_resolution'] - 1
+
+
 def _ndc_rays(n):
   """Forward-facing NDC rays: origins on the z = -1 plane, s in [0, 1]."""
   rng = np.random.default_rng(0)
