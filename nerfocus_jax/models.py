@@ -30,6 +30,40 @@ def random_split(rng: Optional[jax.Array]):
   return tuple(jax.random.split(rng))
 
 
+class _BroadcastConcatDense(nn.Module):
+  """nn.Dense of concat([x, broadcast(y)]) without building the concat.
+
+  x holds n samples per ray and y one vector per ray, so the y half of the
+  product is taken once per ray and added to every sample's: the same
+  layer (parameters named, shaped and initialised as nn.Dense's over the
+  concatenation) at a fraction of the cost.
+
+  Attributes:
+    features: output width.
+  """
+
+  features: int
+
+  @nn.compact
+  def __call__(self, x: jax.Array, y: jax.Array) -> jax.Array:
+    """Evaluates the layer.
+
+    Args:
+      x: [..., n, Dx] per-sample inputs.
+      y: [..., Dy] per-ray inputs.
+
+    Returns:
+      [..., n, features] the layer's output on concat([x, y]) per sample.
+    """
+    width = x.shape[-1] + y.shape[-1]
+    kernel = self.param(
+      'kernel', nn.initializers.lecun_normal(), (width, self.features)
+    )
+    bias = self.param('bias', nn.initializers.zeros_init(), (self.features,))
+    per_ray = y @ kernel[x.shape[-1] :] + bias
+    return x @ kernel[: x.shape[-1]] + per_ray[..., None, :]
+
+
 @gin.configurable
 class MLP(nn.Module):
   """mip-NeRF's MLP: density from the position, colour also from the view.
@@ -72,15 +106,21 @@ class MLP(nn.Module):
       if self.skip_layer > 0 and i % self.skip_layer == 0 and i > 0:
         x = jnp.concatenate([x, inputs], axis=-1)
     raw_density = dense(1, name='density')(x)[..., 0]
-    if view_enc is not None:
-      bottleneck = dense(self.net_width, name='bottleneck')(x)
-      view_enc = jnp.broadcast_to(
-        view_enc[..., None, :], bottleneck.shape[:-1] + view_enc.shape[-1:]
-      )
-      x = jnp.concatenate([bottleneck, view_enc], axis=-1)
+    if view_enc is None:
+      raw_rgb = dense(3, name='rgb')(x)
+    else:
+      # The first layer after the view input sees [bottleneck, view_enc].
+      x = dense(self.net_width, name='bottleneck')(x)
       for i in range(self.net_depth_viewdirs):
-        x = nn.relu(dense(self.net_width_viewdirs, name=f'view_{i}')(x))
-    raw_rgb = dense(3, name='rgb')(x)
+        if i == 0:
+          layer = _BroadcastConcatDense(self.net_width_viewdirs, name='view_0')
+          x = nn.relu(layer(x, view_enc))
+        else:
+          x = nn.relu(dense(self.net_width_viewdirs, name=f'view_{i}')(x))
+      if self.net_depth_viewdirs == 0:
+        raw_rgb = _BroadcastConcatDense(3, name='rgb')(x, view_enc)
+      else:
+        raw_rgb = dense(3, name='rgb')(x)
     rgb = nn.sigmoid(raw_rgb) * (1 + 2 * self.rgb_padding) - self.rgb_padding
     density = nn.softplus(raw_density + self.density_bias)
     return rgb, density

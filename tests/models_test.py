@@ -4,6 +4,7 @@ import json
 import os
 import types
 
+from flax import linen as nn
 import gin
 import jax
 import jax.numpy as jnp
@@ -392,3 +393,27 @@ def test_means_scale_selects_the_downweighting(debug_config):
   test = datasets.load_dataset('test', config)
   with pytest.raises(ValueError, match='Grid.means_scale must be one of'):
     train_utils.create_train_state(jax.random.PRNGKey(0), test, config)
+
+
+def test_broadcast_concat_dense_is_dense_of_the_concatenation():
+  """The view layer adds its per-ray half once per ray: the same parameters
+  (names, shapes, initial values) and outputs as nn.Dense over
+  concat([x, broadcast(y)])."""
+  rng = np.random.default_rng(0)
+  x = jnp.asarray(rng.normal(size=(7, 5, 24)), jnp.float32)
+  y = jnp.asarray(rng.normal(size=(7, 27)), jnp.float32)
+  both = jnp.concatenate([x, jnp.broadcast_to(y[:, None], (7, 5, 27))], -1)
+  layer = models._BroadcastConcatDense(32)
+  dense = nn.Dense(32)
+  params = layer.init(jax.random.PRNGKey(3), x, y)
+  reference = dense.init(jax.random.PRNGKey(3), both)
+  for a, b in zip(
+    jax.tree.leaves(params), jax.tree.leaves(reference), strict=True
+  ):
+    np.testing.assert_array_equal(a, b)
+  np.testing.assert_allclose(
+    layer.apply(params, x, y),
+    dense.apply(params, both),
+    rtol=1e-6,
+    atol=1e-6,
+  )
