@@ -119,9 +119,13 @@ def test_configs_parse_from_any_working_directory(tmp_path, monkeypatch):
   monkeypatch.chdir(tmp_path)
   (tmp_path / 'steps.gin').write_text('Config.max_steps = 7\n')
   (tmp_path / 'mine.gin').write_text("include 'steps.gin'\n")
-  configs.parse_gin(['gin_configs/llff_demo.gin', 'mine.gin'], None)
-  config = configs.load_config()
-  assert config.use_ndc and config.max_steps == 7
-  assert os.getcwd() == str(tmp_path)
-  with pytest.raises(configs.ConfigError, match='not found: nope.gin'):
-    configs.parse_gin(['nope.gin'], None)
+  try:
+    configs.parse_gin(['gin_configs/llff_demo.gin', 'mine.gin'], None)
+    config = configs.load_config()
+    assert config.use_ndc and config.max_steps == 7
+    assert os.getcwd() == str(tmp_path)
+    with pytest.raises(configs.ConfigError, match='not found: nope.gin'):
+      configs.parse_gin(['nope.gin'], None)
+  finally:
+    # Later tests build Configs directly: leave no LLFF bindings behind.
+    gin.clear_config()
