@@ -101,6 +101,8 @@ CONFIGS = {
   'grid_cross_section': DEFAULT.plus(_gin('fields/grid_cross_section.gin')),
   # The finest level at 2 cells per pixel (Grid.cells_per_pixel).
   'grid_nyquist': DEFAULT.plus(_gin('fields/grid_nyquist.gin')),
+  # The coarse pass a density-only proposal grid (Model.coarse_field).
+  'grid_proposal': DEFAULT.plus(_gin('fields/grid_proposal.gin')),
   'ipe': IPE,
   'ipe_anneal': IPE.plus(ANNEAL),
   # mip-NeRF: the IPE MLP without P-training.

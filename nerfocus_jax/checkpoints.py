@@ -35,6 +35,8 @@ _SIGNATURE_KEYS = (
   'Model.deg_view',
   'Model.coarse_net_depth',
   'Model.coarse_net_width',
+  'Model.coarse_field',
+  'ProposalGrid.resolution',
   'Grid.num_levels',
   'Grid.log2_table_size',
   'Grid.num_features',

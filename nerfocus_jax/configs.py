@@ -88,6 +88,9 @@ class Config:
   grad_max_norm: float = 0.0  # 0 disables clipping by global norm.
   grad_max_val: float = 0.0  # 0 disables clipping by value.
   coarse_loss_mult: float = 0.1
+  # Weight of the interlevel loss that trains a proposal level
+  # (Model.coarse_field = 'proposal_grid'; mip-NeRF 360 uses 1).
+  interlevel_loss_mult: float = 1.0
   adam_beta1: float = 0.9
   adam_beta2: float = 0.999
   adam_eps: float = 1e-6

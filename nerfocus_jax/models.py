@@ -21,6 +21,8 @@ from nerfocus_jax import stepfun
 from nerfocus_jax import utils
 
 ENCODINGS = ('ipe', 'pe', 'grid')
+# What the coarse levels, which only place the fine samples, query.
+COARSE_FIELDS = ('mlp', 'proposal_grid')
 
 
 def random_split(rng: Optional[jax.Array]):
@@ -279,6 +281,42 @@ class Grid(nn.Module):
 
 
 @gin.configurable
+class ProposalGrid(nn.Module):
+  """A density-only dense grid over the field's box that places samples.
+
+  mip-NeRF 360's proposal, made cheap: trilinear density from a single
+  dense level (8 rows a sample, no MLP), trained only by the interlevel
+  loss to bound the field's weights (stepfun.lossfun_outer).
+
+  Attributes:
+    resolution: cells per box side.
+    density_bias: added before the softplus; the table starts at 0.
+  """
+
+  resolution: int = 64
+  density_bias: float = -1.0
+
+  def setup(self):
+    """Creates the table, one dense level of (resolution + 1)^3 rows."""
+    rows = (self.resolution + 1) ** 3
+    self.layout = grid.make_layout(
+      1, max(4, (rows - 1).bit_length()), 1, self.resolution, self.resolution
+    )
+    self.table = self.param(
+      'table', nn.initializers.zeros_init(), (self.layout.num_entries, 1)
+    )
+
+  def __call__(
+    self, points: jax.Array, box_center: jax.Array, box_half_size: float
+  ) -> jax.Array:
+    """Density at points [..., 3] (world or NDC units) -> [...], 0 outside."""
+    x = (points - (box_center - box_half_size)) / (2 * box_half_size)
+    inside = jnp.all((x >= 0) & (x <= 1), axis=-1)
+    raw = grid.interpolate(self.table, x, self.layout)[..., 0, 0]
+    return nn.softplus(raw + self.density_bias) * inside
+
+
+@gin.configurable
 class Model(nn.Module):
   """Hierarchical sampling of composite cones, one shared MLP (mip-NeRF).
 
@@ -298,6 +336,10 @@ class Model(nn.Module):
     coarse_net_depth: if > 0, the coarse levels use their own, smaller MLP
       of this depth (and coarse_net_width) instead of sharing the fine one.
     coarse_net_width: width of that coarse MLP.
+    coarse_field: what the coarse levels query: 'mlp' (the field through
+      the MLP or coarse MLP, trained by the colour loss, mip-NeRF) or
+      'proposal_grid' (a ProposalGrid over the grid's box, trained by the
+      interlevel loss; encoding 'grid' only).
     white_bkgd: composite onto white (set from Config).
     focal_length: focus breathing focal length (world units) or None (set
       from Config).
@@ -314,6 +356,7 @@ class Model(nn.Module):
   resample_padding: float = 0.01
   coarse_net_depth: int = 0
   coarse_net_width: int = 0
+  coarse_field: str = 'mlp'
   white_bkgd: bool = True
   focal_length: Optional[float] = None
 
@@ -337,9 +380,26 @@ class Model(nn.Module):
       raise ValueError(
         f'Model.num_samples must be positive, got {self.num_samples}'
       )
+    if self.coarse_field not in COARSE_FIELDS:
+      raise ValueError(
+        f'Model.coarse_field must be one of {COARSE_FIELDS}, got '
+        f'{self.coarse_field!r}'
+      )
+    if self.coarse_field == 'proposal_grid' and self.encoding != 'grid':
+      raise ValueError(
+        "Model.coarse_field = 'proposal_grid' needs Model.encoding = 'grid' "
+        "(it covers the grid's box)"
+      )
     self.mlp = MLP(name='mlp')
     self.grid = Grid(name='grid') if self.encoding == 'grid' else None
-    if self.coarse_net_depth > 0 and len(self.num_samples) > 1:
+    self.proposal = None
+    if self.coarse_field == 'proposal_grid' and len(self.num_samples) > 1:
+      self.proposal = ProposalGrid(name='proposal')
+    if (
+      self.proposal is None
+      and self.coarse_net_depth > 0
+      and len(self.num_samples) > 1
+    ):
       self.coarse_mlp = MLP(
         net_depth=self.coarse_net_depth,
         net_width=self.coarse_net_width,
@@ -380,6 +440,24 @@ class Model(nn.Module):
       )
     return x, None
 
+  def _proposal_weights(self, tdist: jax.Array, rays: utils.Rays) -> jax.Array:
+    """The proposal's compositing weights [..., n] of the intervals.
+
+    Its density is read at each interval's midpoint on the ray's axis.
+    """
+    t_mids = 0.5 * (tdist[..., 1:] + tdist[..., :-1])
+    points = (
+      rays.origins[..., None, :]
+      + rays.directions[..., None, :] * t_mids[..., None]
+    )
+    density = self.proposal(
+      points,
+      jnp.asarray(self.grid.box_center, jnp.float32),
+      self.grid.box_half_size,
+    )
+    weights, _ = render.compute_alpha_weights(density, tdist, rays.directions)
+    return weights
+
   def __call__(
     self,
     rng: Optional[jax.Array],
@@ -399,7 +477,8 @@ class Model(nn.Module):
 
     Returns:
       One dict per level, coarse first, with 'rgb' [..., 3], 'depth' [...],
-      'acc' [...], 'weights' [..., n] and 'tdist' [..., n + 1].
+      'acc' [...], 'weights' [..., n] and 'tdist' [..., n + 1]; a proposal
+      level (coarse_field 'proposal_grid') has 'weights' and 'tdist' only.
     """
     coc_slope, t_focus = lens.defocus_profile(
       rays.aperture, rays.focus_dist, rays.ndc_near, rays.ndc_focal
@@ -435,6 +514,10 @@ class Model(nn.Module):
           key, tdist, weights, num_samples, self.resample_padding
         )
       is_coarse = level < len(self.num_samples) - 1
+      if is_coarse and self.proposal is not None:
+        weights = self._proposal_weights(tdist, rays)
+        outputs.append({'weights': weights, 'tdist': tdist})
+        continue
       grid_key = None
       if self.encoding == 'grid':
         grid_key, rng = random_split(rng)

@@ -1,9 +1,10 @@
-"""Sampling along rays: stratified intervals and PDF (hierarchical) resampling.
+"""Step functions along rays: sampling, resampling and the interlevel bound.
 
 Naming follows multinerf stepfun.py: a step function is given by its n + 1
 endpoints t and its n per-interval weights w.
 """
 
+import functools
 from typing import Optional
 
 import jax
@@ -141,3 +142,55 @@ def resample_intervals(
   w = blur_weights(weights, padding)
   new_t = sample_pdf(rng, tdist, w, num_samples + 1)
   return jax.lax.stop_gradient(new_t)
+
+
+def outer_bound(t: jax.Array, t_env: jax.Array, w_env: jax.Array) -> jax.Array:
+  """The weight of an envelope step function over each interval of another.
+
+  For interval j of t, the sum of the envelope's weights over the envelope
+  intervals that overlap [t_j, t_{j+1}] (mip-NeRF 360, Eq. 12): an upper
+  bound on the weight any step function below the envelope can put there.
+
+  Args:
+    t: [..., n + 1] sorted endpoints of the bounded step function.
+    t_env: [..., m + 1] sorted endpoints of the envelope.
+    w_env: [..., m] the envelope's weights (>= 0).
+
+  Returns:
+    [..., n] the bound of each interval of t.
+  """
+  cw = jnp.concatenate(
+    [jnp.zeros_like(w_env[..., :1]), jnp.cumsum(w_env, axis=-1)], axis=-1
+  )
+  m = w_env.shape[-1]
+  # Envelope interval k overlaps [a, b] iff e_{k+1} > a and e_k < b: from the
+  # one holding a (e_k <= a) to the one holding b from the left (e_k < b).
+  below = jnp.sum(t_env[..., None, :] <= t[..., :, None], axis=-1)
+  before = jnp.sum(t_env[..., None, :] < t[..., :, None], axis=-1)
+  lo = jnp.clip(below[..., :-1] - 1, 0, m - 1)
+  hi = jnp.clip(before[..., 1:], 0, m)
+  take = functools.partial(jnp.take_along_axis, axis=-1)
+  return jnp.maximum(take(cw, hi) - take(cw, lo), 0.0)
+
+
+def lossfun_outer(
+  t: jax.Array, w: jax.Array, t_env: jax.Array, w_env: jax.Array
+) -> jax.Array:
+  """mip-NeRF 360's interlevel loss: w must stay under the envelope (Eq. 13).
+
+  Only the envelope (a proposal's weights) is trained by it: the bounded
+  weights w, the field's, are held fixed.
+
+  Args:
+    t: [..., n + 1] endpoints of the field's step function.
+    w: [..., n] its weights.
+    t_env: [..., m + 1] endpoints of the proposal's.
+    w_env: [..., m] its weights.
+
+  Returns:
+    The mean over rays of sum_j max(0, w_j - bound_j)^2 / (w_j + eps).
+  """
+  w = jax.lax.stop_gradient(w)
+  t = jax.lax.stop_gradient(t)
+  excess = jnp.maximum(0.0, w - outer_bound(t, t_env, w_env))
+  return jnp.mean(jnp.sum(excess**2 / (w + _EPS), axis=-1))

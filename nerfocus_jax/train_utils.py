@@ -17,6 +17,7 @@ from nerfocus_jax import learned_focus
 from nerfocus_jax import math
 from nerfocus_jax import models
 from nerfocus_jax import renderer
+from nerfocus_jax import stepfun
 
 
 def lossfun_mse(
@@ -145,7 +146,9 @@ def _batch_loss(
     radius_scale: the drawn kernel's cone-radius factor.
 
   Returns:
-    The total loss and the per-level losses, coarse first.
+    The total loss and the colour loss of each level with a colour, coarse
+    first; a proposal level adds config.interlevel_loss_mult times its
+    interlevel loss against the finest level's weights instead.
   """
   rays, target, image_ids, weights = batch
   render_key, split_key = keys
@@ -160,13 +163,19 @@ def _batch_loss(
   outputs = model.apply(
     {'params': model_params}, render_key, rays, radius_scale
   )
+  # Proposal levels have no colour: the interlevel loss trains them.
+  rgbs = [out['rgb'] for out in outputs if 'rgb' in out]
   if num_sub > 1:
     # A pixel's colour is the mean over its sub-apertures.
-    rgbs = [out['rgb'].mean(axis=-2) for out in outputs]
-  else:
-    rgbs = [out['rgb'] for out in outputs]
+    rgbs = [rgb.mean(axis=-2) for rgb in rgbs]
   losses = [lossfun_mse(rgb, target, weights) for rgb in rgbs]
   loss = losses[-1] + config.coarse_loss_mult * sum(losses[:-1])
+  fine = outputs[-1]
+  for proposal in outputs[:-1]:
+    if 'rgb' not in proposal:
+      loss = loss + config.interlevel_loss_mult * stepfun.lossfun_outer(
+        fine['tdist'], fine['weights'], proposal['tdist'], proposal['weights']
+      )
   return loss, losses
 
 

@@ -1,5 +1,6 @@
 """Tests for models.py: shapes, A = 0 equivalence, extreme lens values."""
 
+import dataclasses
 import json
 import os
 import types
@@ -417,3 +418,50 @@ def test_broadcast_concat_dense_is_dense_of_the_concatenation():
     rtol=1e-6,
     atol=1e-6,
   )
+
+
+def test_a_proposal_grid_places_the_fine_samples_and_trains(debug_config):
+  """Model.coarse_field = 'proposal_grid': the coarse level has weights but
+  no colour, the interlevel loss trains the proposal table (and only the
+  interlevel loss does), and the step and renders stay finite."""
+  config = debug_config(
+    *_GRID_BINDINGS,
+    "Model.coarse_field = 'proposal_grid'",
+    'ProposalGrid.resolution = 8',
+  )
+  dataset = datasets.load_dataset('train', config)
+  model, state, lr_fn = _grid_state(config, dataset)
+  assert 'proposal' in state.params and 'coarse_mlp' not in state.params
+  rays = jax.tree.map(lambda x: x.reshape(-1, x.shape[-1])[:16], dataset.rays)
+  outs = model.apply({'params': state.params}, None, rays, jnp.ones((1, 1)))
+  assert set(outs[0]) == {'weights', 'tdist'} and 'rgb' in outs[-1]
+  step = train_utils.create_train_step(model, config, lr_fn)
+  data = jax.device_put(batching.make_train_data(dataset, config))
+  table = np.asarray(state.params['proposal']['table'])
+  rng = jax.random.PRNGKey(1)
+  for i in range(3):
+    indices = np.random.default_rng(i).integers(
+      0, data.rays.origins.shape[0], config.batch_size, np.int32
+    )
+    state, stats, rng = step(rng, state, data, indices)
+    assert int(stats['finite']) == 1
+  assert np.abs(np.asarray(state.params['proposal']['table']) - table).max() > 0
+  no_interlevel = dataclasses.replace(config, interlevel_loss_mult=0.0)
+  grads = jax.grad(
+    lambda p: train_utils._batch_loss(
+      p,
+      model,
+      no_interlevel,
+      (rays, jnp.zeros((16, 3)), None, None),
+      (jax.random.PRNGKey(0), None),
+      jnp.ones((1, 1)),
+    )[0]
+  )(state.params)
+  np.testing.assert_array_equal(grads['proposal']['table'], 0.0)
+
+
+def test_a_proposal_grid_needs_the_grid_field(debug_config):
+  config = debug_config("Model.coarse_field = 'proposal_grid'")
+  dataset = datasets.load_dataset('test', config)
+  with pytest.raises(ValueError, match="needs Model.encoding = 'grid'"):
+    train_utils.create_train_state(jax.random.PRNGKey(0), dataset, config)

@@ -71,3 +71,46 @@ def test_blur_weights():
   np.testing.assert_allclose(
     stepfun.blur_weights(w, 0.0), [0.5, 1.0, 0.5, 0.0], atol=1e-7
   )
+
+
+def _outer_reference(t, t_env, w_env):
+  """float64 loops: the envelope weight over each interval of t."""
+  out = np.zeros(len(t) - 1)
+  for j in range(len(t) - 1):
+    for k in range(len(w_env)):
+      if t_env[k + 1] > t[j] and t_env[k] < t[j + 1]:
+        out[j] += w_env[k]
+  return out
+
+
+def test_outer_bound_matches_a_brute_force_overlap_sum():
+  rng = np.random.default_rng(3)
+  for trial in range(20):
+    t_env = np.sort(rng.uniform(2, 6, 9))
+    t_env[0], t_env[-1] = 2.0, 6.0
+    w_env = rng.uniform(0, 1, 8)
+    t = np.sort(rng.uniform(2, 6, 13))
+    t[0], t[-1] = 2.0, 6.0
+    if trial % 2:
+      # Shared endpoints: a touching interval does not overlap.
+      t[3:6] = t_env[2:5]
+    got = stepfun.outer_bound(
+      jnp.asarray(t), jnp.asarray(t_env), jnp.asarray(w_env)
+    )
+    np.testing.assert_allclose(
+      got, _outer_reference(t, t_env, w_env), atol=1e-6
+    )
+
+
+def test_interlevel_loss_is_zero_under_the_envelope_and_trains_only_it():
+  t = jnp.linspace(2.0, 6.0, 9)
+  w = jnp.asarray([0.0, 0.1, 0.5, 0.2, 0.1, 0.0, 0.0, 0.05])
+  # The same step function bounds itself; a flatter envelope does not.
+  assert float(stepfun.lossfun_outer(t, w, t, w)) < 1e-12
+  flat = jnp.full((8,), 0.05)
+  loss, (g_w, g_env) = jax.value_and_grad(
+    stepfun.lossfun_outer, argnums=(1, 3)
+  )(t, w, t, flat)
+  assert float(loss) > 0.1
+  np.testing.assert_array_equal(g_w, 0.0)
+  assert np.all(np.isfinite(g_env)) and float(jnp.min(g_env)) < 0
