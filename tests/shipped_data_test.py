@@ -46,8 +46,11 @@ def _coc_px(aperture, focus_dist, depth, focal):
 
 
 def test_data_size():
+  """The demo scenes; the validation set has its own limit
+  (validation_data_test)."""
   total = 0
-  for root, _, files in os.walk(DATA_DIR):
+  for root, dirs, files in os.walk(DATA_DIR):
+    dirs[:] = [d for d in dirs if d != 'validation']
     total += sum(os.path.getsize(os.path.join(root, f)) for f in files)
   assert total <= MAX_DATA_BYTES
 

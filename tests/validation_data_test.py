@@ -1,16 +1,20 @@
 """Checks the shipped validation set of unseen scenes (data/validation/).
 
 The scenes come from tools/make_validation_set.py; these checks need no
-Blender: the recorded content must be what the content seed draws today,
-the loaders must read every scene with its defocus ground truth, and the
-ground truth must have the circles of confusion and the path-tracing
-agreement the validation set promises.
+Blender: the recorded content must be what the content seed (and the spec
+options of the scene's flags) draws today, the loaders must read every
+scene with its defocus ground truth, and the ground truth must have the
+circles of confusion and the path-tracing agreement the validation set
+promises. splits.json must put every scene in one split, with the kinds
+the images show, and each split must cover the kinds users' scenes have.
 """
 
+import argparse
 import json
 import os
 import sys
 
+import imageio.v3 as iio
 import numpy as np
 import pytest
 
@@ -25,6 +29,9 @@ import make_validation_set  # noqa: E402
 import scene_spec  # noqa: E402
 
 SCENES = sorted(make_validation_set.SCENES)
+FIRST_FOUR = ('object_1', 'object_2', 'forward_3', 'forward_4')
+NEW = [n for n in SCENES if n not in FIRST_FOUR]
+MAX_VALIDATION_BYTES = 30 * 2**20
 
 
 def _info(name):
@@ -42,11 +49,66 @@ def _config(name):
   )
 
 
-def test_the_set_has_two_object_and_two_forward_scenes():
+def _flags(name):
+  """Width, height and spec options of a scene's make_scene.py flags."""
+  layout, _, extra = make_validation_set.SCENES[name]
+  parser = argparse.ArgumentParser()
+  parser.add_argument('--width', type=int, default=None)
+  parser.add_argument('--height', type=int, default=None)
+  scene_spec.add_option_flags(parser)
+  args, _ = parser.parse_known_args(extra)
+  width = args.width or (128 if layout == 'blender' else 160)
+  height = args.height or (width if layout == 'blender' else width * 3 // 4)
+  return width, height, scene_spec.options_from_args(args)
+
+
+def _composited(path, white=True):
+  image = iio.imread(path).astype(np.float64) / 255.0
+  if image.shape[-1] == 3:
+    return image, np.ones(image.shape[:2], bool)
+  alpha = image[..., 3:]
+  rgb = image[..., :3] * alpha + (1.0 - alpha) * float(white)
+  return rgb, alpha[..., 0] > 0
+
+
+def _test_images(name):
+  data_dir = os.path.join(VALIDATION_DIR, name)
+  if make_validation_set.SCENES[name][0] == 'blender':
+    folder = os.path.join(data_dir, 'test')
+  else:
+    with open(os.path.join(data_dir, 'defocus.json')) as f:
+      poses = sorted({e['pose_index'] for e in json.load(f)})
+    folder = os.path.join(data_dir, 'images')
+    return [os.path.join(folder, f'image{i:03d}.png') for i in poses]
+  return [os.path.join(folder, f) for f in sorted(os.listdir(folder))]
+
+
+def test_the_first_four_scenes_are_kept_as_they_were():
+  scenes = make_validation_set.SCENES
+  splits = ['--num_train=60', '--num_val=2', '--num_test=6']
+  assert scenes['object_1'] == ('blender', 1, splits)
+  assert scenes['object_2'] == ('blender', 2, splits)
+  assert scenes['forward_3'] == ('llff', 3, ['--width=128'])
+  assert scenes['forward_4'] == ('llff', 4, ['--width=128'])
+  for name in FIRST_FOUR:
+    info = _info(name)
+    assert info['width'] == 128 and 'options' not in info['content']
+    assert 'height' not in info or info['height'] == 96
+
+
+def test_the_set_has_object_and_forward_scenes_of_their_own_seeds():
+  assert len(SCENES) >= 10 and len(NEW) >= 6
   layouts = [make_validation_set.SCENES[n][0] for n in SCENES]
-  assert layouts.count('blender') == 2 and layouts.count('llff') == 2
+  assert layouts.count('blender') >= 4 and layouts.count('llff') >= 4
   seeds = [make_validation_set.SCENES[n][1] for n in SCENES]
   assert 0 not in seeds and len(set(seeds)) == len(seeds)
+  for name in SCENES:
+    prefix = (
+      'object'
+      if make_validation_set.SCENES[name][0] == 'blender'
+      else 'forward'
+    )
+    assert name == f'{prefix}_{make_validation_set.SCENES[name][1]}'
 
 
 @pytest.mark.parametrize('name', SCENES)
@@ -56,8 +118,27 @@ def test_recorded_content_is_what_the_seed_draws(name):
   assert info['layout'] == layout and info['scene_seed'] == seed
   assert info['samples'] == make_validation_set.SAMPLES
   assert info['defocus_samples'] == make_validation_set.DEFOCUS_SAMPLES
-  drawn = scene_spec.draw_scene(layout, seed, info['width'])
+  width, height, options = _flags(name)
+  assert info['width'] == width
+  assert info.get('height', width) == height
+  drawn = scene_spec.draw_scene(layout, seed, width, options)
   assert json.loads(json.dumps(drawn)) == info['content']
+  assert info['content'].get('options', {}) == options
+
+
+@pytest.mark.parametrize('name', SCENES)
+def test_images_have_the_recorded_size(name):
+  info = _info(name)
+  width, height = info['width'], info.get('height', info['width'])
+  data_dir = os.path.join(VALIDATION_DIR, name)
+  folders = ['train', 'val', 'test', 'test_defocus']
+  if info['layout'] == 'llff':
+    folders = ['images', 'images_defocus']
+  for folder in folders:
+    for file in os.listdir(os.path.join(data_dir, folder)):
+      image = iio.imread(os.path.join(data_dir, folder, file))
+      assert image.shape[:2] == (height, width), (folder, file)
+      assert image.dtype == np.uint8
 
 
 @pytest.mark.parametrize('name', SCENES)
@@ -96,3 +177,166 @@ def test_seed_agreement_of_every_scene_is_at_least_35_db():
   for name in SCENES:
     assert checks[name]['in_focus_min_psnr'] >= 35.0, name
     assert checks[name]['defocus_min_psnr'] >= 35.0, name
+
+
+def _splits():
+  with open(os.path.join(VALIDATION_DIR, 'splits.json')) as f:
+    return json.load(f)
+
+
+def test_splits_file_puts_every_scene_in_one_split():
+  splits = _splits()
+  tune, test = splits['tune'], splits['test']
+  assert tune == make_validation_set.SPLITS['tune']
+  assert test == make_validation_set.SPLITS['test']
+  assert sorted(tune + test) == SCENES and not set(tune) & set(test)
+  # The defaults were chosen on the first four: never test scenes.
+  assert set(FIRST_FOUR) <= set(tune)
+  assert len(test) >= 4 and set(test) <= set(NEW)
+  assert sorted(splits['scenes']) == SCENES
+  for name, entry in splits['scenes'].items():
+    info = _info(name)
+    assert entry['split'] == ('tune' if name in tune else 'test')
+    assert entry['layout'] == info['layout']
+    assert entry['size'] == [info['width'], info.get('height', info['width'])]
+    assert entry['kinds'] == make_validation_set.scene_kinds(info)
+    assert entry['differs'] == make_validation_set.NOTES[name]
+
+
+def _split_kinds(split):
+  scenes = _splits()['scenes']
+  return {k for n in _splits()[split] for k in scenes[n]['kinds']}
+
+
+@pytest.mark.parametrize('split', ['tune', 'test'])
+def test_each_split_covers_the_kinds_of_users_scenes(split):
+  kinds = _split_kinds(split)
+  missing = set(make_validation_set.BOTH_SPLITS_KINDS) - kinds
+  assert not missing, (split, missing)
+
+
+def test_test_split_is_at_least_as_varied_as_tune():
+  assert _split_kinds('tune') <= _split_kinds('test')
+  sizes = {
+    n: tuple(e['size'])
+    for n, e in _splits()['scenes'].items()
+    if e['split'] == 'test'
+  }
+  assert min(max(s) for s in sizes.values()) <= 100
+  assert max(max(s) for s in sizes.values()) >= 256
+
+
+@pytest.mark.parametrize('name', SCENES)
+def test_kinds_show_in_the_images(name):
+  kinds = make_validation_set.scene_kinds(_info(name))
+  images = [_composited(p) for p in _test_images(name)]
+  if 'object' in kinds:
+    covered = np.mean([mask.mean() for _, mask in images])
+    if 'backdrop' in kinds:
+      assert covered == 1.0
+    else:
+      assert 0.05 < covered < 0.9
+  # Mean brightness (sRGB) of what the scene shows, not of the white:
+  # 0.17-0.22 dark, 0.40-0.60 drawn, 0.74-0.78 bright when shipped.
+  brightness = np.mean([rgb[mask].mean() for rgb, mask in images])
+  if 'dark_world' in kinds:
+    assert brightness < 0.3, brightness
+  elif 'bright_world' in kinds:
+    assert brightness > 0.68, brightness
+  else:
+    assert 0.3 <= brightness <= 0.68, brightness
+
+
+@pytest.mark.parametrize(
+  'name', [n for n in NEW if _flags(n)[2].get('backdrop')]
+)
+def test_backdrop_scenes_are_opaque_and_inside_near_far(name):
+  data_dir = os.path.join(VALIDATION_DIR, name)
+  for folder in ('train', 'val', 'test', 'test_defocus'):
+    for file in os.listdir(os.path.join(data_dir, folder)):
+      image = iio.imread(os.path.join(data_dir, folder, file))
+      assert image.shape[-1] == 4 and image[..., 3].min() == 255, file
+  # So the background colour the loader composites on changes nothing.
+  white = _config(name)
+  assert white.white_bkgd
+  black = configs.Config(
+    dataset_loader='blender', data_dir=white.data_dir, white_bkgd=False
+  )
+  test_white = datasets.load_dataset('test', white)
+  test_black = datasets.load_dataset('test', black)
+  np.testing.assert_array_equal(test_white.images, test_black.images)
+  # Every pixel sees a surface between the loader's near and far.
+  depths = test_white.depths
+  assert np.all(np.isfinite(depths))
+  assert depths.min() >= test_white.near and depths.max() <= test_white.far
+
+
+def _reprojection_agreement(test, i, j, fy_scale=1.0):
+  """How well view j's depth map agrees with view i's surface points.
+
+  View i's depth map through the loader's rays gives 3D points; they are
+  projected into view j (focal fx, fy = fy_scale * fx, centred). Where j
+  sees a surface nearer than a point, the point is hidden from j and
+  tells nothing; of the others, the fraction where j's depth is the
+  point's depth to 1 % is returned. Wrong intrinsics put points where j
+  sees farther surfaces (free space), so the fraction drops.
+  """
+  rays = test.pose_rays(test.camtoworlds[i])
+  depth = test.depths[i]
+  ok = np.isfinite(depth) & (depth > 0)
+  points = (rays.origins + rays.directions * depth[..., None])[ok]
+  c2w = test.camtoworlds[j].astype(np.float64)
+  cam = (points - c2w[:3, 3]) @ c2w[:3, :3]
+  z = -cam[:, 2]
+  fx = test.focal
+  u = fx * cam[:, 0] / z + 0.5 * test.width
+  v = -fy_scale * fx * cam[:, 1] / z + 0.5 * test.height
+  inside = (u >= 0) & (u < test.width) & (v >= 0) & (v < test.height)
+  z = z[inside]
+  target = test.depths[j][v[inside].astype(int), u[inside].astype(int)]
+  # No surface there (object scenes' background) is free space too.
+  target = np.where(np.isfinite(target) & (target > 0), target, np.inf)
+  visible = target > 0.99 * z
+  agree = np.abs(target - z) < 0.01 * z
+  return agree.sum() / max(visible.sum(), 1)
+
+
+@pytest.mark.parametrize(
+  'name',
+  [n for n in SCENES if make_validation_set.SCENES[n][0] == 'blender'],
+)
+def test_object_frames_reproject_with_the_loaders_intrinsics(name):
+  # camera_angle_x fixes fx; a non-square frame needs fy = fx (square
+  # pixels, Blender's horizontal sensor fit), which is what the loader
+  # uses. Depth maps of two test views then agree where both see a
+  # surface, and a wrong fy (from the height) makes them disagree.
+  test = datasets.load_dataset('test', _config(name))
+  info = _info(name)
+  assert test.images.shape[1:3] == (
+    info.get('height', info['width']),
+    info['width'],
+  )
+  pairs = [(0, 1), (1, 2), (2, 0)]
+  right = np.mean([_reprojection_agreement(test, i, j) for i, j in pairs])
+  assert right > 0.85, right
+  if test.height != test.width:
+    scale = test.height / test.width
+    wrong = np.mean(
+      [_reprojection_agreement(test, i, j, scale) for i, j in pairs]
+    )
+    assert wrong < 0.75 * right, (right, wrong)
+
+
+def test_the_validation_set_fits_its_budget():
+  total = 0
+  for root, _, files in os.walk(VALIDATION_DIR):
+    total += sum(os.path.getsize(os.path.join(root, f)) for f in files)
+  assert total <= MAX_VALIDATION_BYTES, total
+
+
+def test_contact_sheet_shows_the_new_scenes():
+  path = os.path.join(REPO, 'docs', 'validation_set.png')
+  sheet = iio.imread(path)
+  # Two scenes a row, each a test view and a thin-lens frame of >= 192 px.
+  rows = -(-len(NEW) // 2)
+  assert sheet.shape[0] >= rows * 192 and sheet.shape[1] >= 4 * 192

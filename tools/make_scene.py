@@ -2,7 +2,7 @@
 
 Builds a small procedural scene in Blender (primitives, Suzanne, procedural
 shader textures, no external assets), renders it with Cycles on the CPU and
-writes it in the layouts of shared/LENS_AND_DATA.md:
+writes it in the layouts of docs/conventions.md:
 
 * ``--layout blender``: a NeRF-synthetic style object scene (RGBA, all in
   focus) with ``transforms_{train,val,test}.json``, the z-depth of the test
@@ -19,7 +19,15 @@ writes it in the layouts of shared/LENS_AND_DATA.md:
   from content seed N (tools/scene_spec.py: 3-8 objects of many kinds,
   diffuse, glossy and metal materials, procedural textures down to 1-2 px,
   thin rods and wires, floor, wall and lighting), recorded under
-  ``content`` in scene_info.json.
+  ``content`` in scene_info.json. The spec options ``--fine_px`` (textures
+  and printed text down to 1 px), ``--labels`` (cards with printed text),
+  ``--world dark|bright`` and ``--backdrop`` (object scenes: a textured
+  dome and ground inside the near/far bounds, so every pixel is opaque) add
+  to the drawn scene and are recorded under ``content.options``
+  (tools/scene_spec.py).
+* ``--height``: the image height (default: the width for object scenes,
+  3/4 of it for forward-facing ones); the camera's field of view is fixed
+  horizontally (``camera_angle_x``), pixels stay square.
 * ``--layout llff``: a forward-facing scene with ``images/``,
   ``poses_bounds.npy``, ``cameras_c2w.npy`` and thin-lens renders of every 8th
   pose (``defocus.json`` + ``images_defocus/``).
@@ -724,7 +732,9 @@ def content_spec(args: argparse.Namespace) -> dict | None:
   """The drawn content of args.scene_seed (None: the demo content, seed 0)."""
   if args.scene_seed == 0:
     return None
-  return scene_spec.draw_scene(args.layout, args.scene_seed, args.width)
+  return scene_spec.draw_scene(
+    args.layout, args.scene_seed, args.width, scene_spec.options_from_args(args)
+  )
 
 
 def _build(scene, args, samples, seed, height, transparent, demo_builder):
@@ -757,7 +767,7 @@ def setup_blender_scene(args: argparse.Namespace, samples: int, seed: int):
     build_object_scene()
     add_lighting(scene, 0.45, 1.6, (0.6, -0.8, 1.4), 20.0)
 
-  _build(scene, args, samples, seed, args.width, True, demo)
+  _build(scene, args, samples, seed, args.height, True, demo)
   cam = add_camera(scene)
   return scene, cam
 
@@ -875,8 +885,10 @@ def _scene_info(args: argparse.Namespace, layout: str) -> dict:
     info.update(
       camera_radius=BLENDER_RADIUS, near=BLENDER_NEAR, far=BLENDER_FAR
     )
+    if args.height != args.width:
+      info['height'] = args.height
   else:
-    info.update(height=_llff_height(args.width), llff_hold=LLFF_HOLD)
+    info.update(height=args.height, llff_hold=LLFF_HOLD)
   return info
 
 
@@ -892,7 +904,7 @@ def setup_llff_scene(args: argparse.Namespace, samples: int, seed: int):
     build_forward_scene()
     add_lighting(scene, 0.45, 1.6, (-0.5, -1.0, 1.2), 20.0)
 
-  _build(scene, args, samples, seed, _llff_height(args.width), False, demo)
+  _build(scene, args, samples, seed, args.height, False, demo)
   cam = add_camera(scene)
   return scene, cam
 
@@ -900,7 +912,7 @@ def setup_llff_scene(args: argparse.Namespace, samples: int, seed: int):
 def make_llff(args: argparse.Namespace) -> None:
   """Renders the LLFF layout into args.out_dir."""
   out = args.out_dir
-  width, height = args.width, _llff_height(args.width)
+  width, height = args.width, args.height
   scene, cam = setup_llff_scene(args, args.samples, args.seed)
   fx = focal_px(width)
   os.makedirs(os.path.join(out, 'images'), exist_ok=True)
@@ -1241,6 +1253,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
   parser.add_argument(
     '--width', type=int, default=None, help='128 (blender) / 160 (llff).'
   )
+  parser.add_argument(
+    '--height',
+    type=int,
+    default=None,
+    help='The width (blender) / 3/4 of it (llff).',
+  )
   parser.add_argument('--num_train', type=int, default=100)
   parser.add_argument('--num_val', type=int, default=12)
   parser.add_argument('--num_test', type=int, default=8)
@@ -1279,6 +1297,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     help='Skip the aperture and depth-pass checks.',
   )
   parser.add_argument('--skip_seed_check', action='store_true')
+  scene_spec.add_option_flags(parser)
   args = parser.parse_args(argv)
   if args.layout != 'blender' and (args.train_lens != 'none' or args.eval_from):
     parser.error('--train_lens and --eval_from need --layout blender')
@@ -1290,6 +1309,28 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.error(str(e))
   if args.width is None:
     args.width = 128 if args.layout == 'blender' else 160
+  if args.height is None:
+    args.height = (
+      args.width if args.layout == 'blender' else _llff_height(args.width)
+    )
+  if min(args.width, args.height) < 8:
+    parser.error('--width and --height must be at least 8 px')
+  options = scene_spec.options_from_args(args)
+  if options and args.scene_seed == 0:
+    parser.error(
+      'spec options (--fine_px, --labels, --world, --backdrop) need a '
+      '--scene_seed > 0 (seed 0 is the hand-built demo content)'
+    )
+  try:
+    scene_spec.check_options(args.layout, options)
+  except scene_spec.SpecError as e:
+    parser.error(str(e))
+  aspect = args.height / args.width
+  if args.backdrop and aspect > scene_spec.MAX_BACKDROP_ASPECT:
+    parser.error(
+      f'--backdrop fills views up to a height of '
+      f'{scene_spec.MAX_BACKDROP_ASPECT} x the width, got {aspect:.3f}'
+    )
   return args
 
 

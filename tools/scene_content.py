@@ -4,7 +4,11 @@ Every object gets a node material: a procedural texture on its object-space
 coordinates (so a texture's scale is in scene units, whatever the object's
 size) through a colour ramp into a diffuse BSDF, or a Principled BSDF for
 glossy dielectrics and metals. Thin rods are cylinders; wires, torus knots
-and text are curves with a bevel or an extrusion.
+and text are curves with a bevel or an extrusion. Spec options add printed
+labels (a flat text curve on a thin card), and a backdrop: a ground disk and
+a dome that camera rays see from inside only and glossy rays see too;
+diffuse and shadow rays ignore it (ray visibility), so the light is the
+world's and the sun's as without it, at no extra cost per bounce.
 """
 
 import math
@@ -107,6 +111,35 @@ def make_spec_material(name: str, spec: dict) -> bpy.types.Material:
   return material
 
 
+def make_dome_material(name: str, spec: dict) -> bpy.types.Material:
+  """The spec's material on a dome seen from inside only.
+
+  Camera rays pass its outward-facing side (the near half, between the
+  cameras and the content: a transparent BSDF, which the alpha and depth
+  passes skip) and see its inward-facing side.
+
+  Args:
+    name: material name.
+    spec: a scene_spec material spec.
+
+  Returns:
+    The material.
+  """
+  material = make_spec_material(name, spec)
+  nodes = material.node_tree.nodes
+  links = material.node_tree.links
+  output = next(n for n in nodes if n.bl_idname == 'ShaderNodeOutputMaterial')
+  surface = output.inputs['Surface'].links[0].from_socket
+  transparent = nodes.new('ShaderNodeBsdfTransparent')
+  mix = nodes.new('ShaderNodeMixShader')
+  geometry = nodes.new('ShaderNodeNewGeometry')
+  links.new(geometry.outputs['Backfacing'], mix.inputs['Fac'])
+  links.new(transparent.outputs['BSDF'], mix.inputs[1])
+  links.new(surface, mix.inputs[2])
+  links.new(mix.outputs['Shader'], output.inputs['Surface'])
+  return material
+
+
 def _link(obj: bpy.types.Object) -> bpy.types.Object:
   bpy.context.scene.collection.objects.link(obj)
   return obj
@@ -194,11 +227,50 @@ def add_object(name: str, obj: dict) -> bpy.types.Object:
     curve.align_x = 'CENTER'
     curve.align_y = 'CENTER'
     return _link(bpy.data.objects.new(name, curve))
+  elif kind == 'label':
+    return _add_label(name, obj)
+  elif kind == 'dome':
+    ops.primitive_uv_sphere_add(
+      radius=obj['radius'], segments=96, ring_count=48
+    )
+  elif kind == 'ground':
+    ops.primitive_circle_add(
+      vertices=128, radius=obj['radius'], fill_type='NGON'
+    )
   else:
     raise ValueError(f'unknown object kind {kind!r}')
   result = bpy.context.active_object
   result.name = name
   return result
+
+
+def _add_label(name: str, obj: dict) -> bpy.types.Object:
+  """A card (local x wide, y high, z thick) printed on its +z side."""
+  bpy.ops.mesh.primitive_cube_add(size=1.0)
+  card = bpy.context.active_object
+  card.name = name
+  # Scale the mesh, not the object (object-space texture coordinates).
+  width, height, thickness = obj['card']
+  card.data.transform(
+    mathutils.Matrix.Diagonal((width, height, thickness, 1.0))
+  )
+  curve = bpy.data.curves.new(f'{name}_text', 'FONT')
+  curve.body = '\n'.join(obj['lines'])
+  curve.size = obj['text_size']
+  curve.align_x = 'CENTER'
+  curve.align_y = 'CENTER'
+  text = _link(bpy.data.objects.new(f'{name}_text', curve))
+  ink = {
+    'surface': 'diffuse',
+    'pattern': 'solid',
+    'color1': obj['ink'],
+    'color2': obj['ink'],
+  }
+  text.data.materials.append(make_spec_material(f'{name}_ink', ink))
+  # Flat print just off the card's face, moving with the card.
+  text.parent = card
+  text.location = (0.0, 0.0, 0.5 * thickness + 1e-3)
+  return card
 
 
 def _place(blender_obj: bpy.types.Object, obj: dict) -> None:
@@ -216,16 +288,25 @@ def _place(blender_obj: bpy.types.Object, obj: dict) -> None:
 
 
 def build_content(spec: dict) -> None:
-  """Adds the spec's floor, wall and objects with their materials."""
-  parts = [('floor', spec.get('floor')), ('wall', spec.get('wall'))]
+  """Adds the spec's floor, wall, backdrop and objects with materials."""
+  parts = [
+    (key, spec.get(key)) for key in ('floor', 'wall', 'ground', 'backdrop')
+  ]
   parts += [(f'obj{i}_{o["kind"]}', o) for i, o in enumerate(spec['objects'])]
   for name, obj in parts:
     if obj is None:
       continue
     blender_obj = add_object(name, obj)
     _place(blender_obj, obj)
-    blender_obj.data.materials.append(make_spec_material(name, obj['material']))
-    smooth = obj['kind'] in ('uv_sphere', 'suzanne', 'torus', 'rod')
+    make = make_dome_material if obj['kind'] == 'dome' else make_spec_material
+    blender_obj.data.materials.append(make(name, obj['material']))
+    if obj['kind'] == 'dome':
+      # Only camera and glossy rays see the dome.
+      blender_obj.visible_diffuse = False
+      blender_obj.visible_shadow = False
+      blender_obj.visible_transmission = False
+      blender_obj.visible_volume_scatter = False
+    smooth = obj['kind'] in ('uv_sphere', 'suzanne', 'torus', 'rod', 'dome')
     if smooth and blender_obj.type == 'MESH':
       for polygon in blender_obj.data.polygons:
         polygon.use_smooth = True

@@ -17,6 +17,13 @@ features of 1.25-2 px, one glossy or metal surface and one thin rod or wire
 
 Content seed 0 is the hand-built demo content (make_scene.build_object_scene
 and build_forward_scene); this module draws seeds 1 to MAX_SCENE_SEED.
+
+Spec options (draw_scene's `options`, make_scene's flags of the same names)
+add what the seeds' own draws never make: textures down to 1 px
+(`fine_px`), cards with printed text (`labels`), dark or bright lighting
+(`world`) and, for object scenes, opaque surroundings inside the near/far
+bounds (`backdrop`). Each option draws from its own generator after the
+seed's draws, so without options a seed draws exactly what it always drew.
 """
 
 import math
@@ -55,6 +62,57 @@ WORDS = ('FOCUS', 'LENS', 'BOKEH', 'NERF', 'JAX', 'DEPTH', 'CONE', 'BLUR')
 # the other textures draw from (log-uniform).
 FINE_FEATURE_PX = (1.25, 2.0)
 FEATURE_PX = (1.25, 24.0)
+# Spec options, in the order they are applied; each has its own generator.
+OPTIONS = ('fine_px', 'labels', 'world', 'backdrop')
+# fine_px: the feature size (pixels) of the finest textures, which get
+# features of fine_px to FINE_PX_SPREAD * fine_px.
+FINE_PX_RANGE = (0.5, 1.25)
+FINE_PX_SPREAD = 1.2
+# How many surfaces fine_px gives its texture besides the seed's own fine
+# one(s).
+FINE_PX_EXTRA_PARTS = 2
+MAX_LABELS = 4
+# Blender's built-in font (Bfont Regular): a stem is 0.09-0.10 of the font
+# size, a capital 0.68 of it high and about 0.63 wide (with its spacing),
+# and lines are 1.0 apart (measured on the font's meshes).
+STROKE_PER_EM = 0.09
+CHAR_ADVANCE_EM = 0.63
+CAP_HEIGHT_EM = 0.68
+LINE_PITCH_EM = 1.0
+# Printed text: the stroke width (pixels) when fine_px does not set it.
+LABEL_STROKE_PX = (1.0, 1.5)
+LABEL_WORDS = (
+  'FOCUS',
+  'LENS',
+  'BOKEH',
+  'NERF',
+  'JAX',
+  'DEPTH',
+  'CONE',
+  'BLUR',
+  'APERTURE',
+  'THIN',
+  'RAY',
+  'PIXEL',
+  '0123',
+  '4567',
+  '89',
+)
+# world: (world strength, sun strength) ranges of dark and bright lighting;
+# the seeds' own lighting draws 0.3-0.6 and 1.0-2.4.
+WORLDS = {
+  'dark': ((0.015, 0.03), (0.25, 0.4)),
+  'bright': ((1.0, 1.3), (3.0, 3.8)),
+}
+# backdrop (object scenes): a textured dome seen from inside and a ground
+# disk, both within BACKDROP_REACH of the origin, so every surface keeps a
+# z-depth within CAMERA_RADIUS -/+ 2, the loader's near = 2 and far = 6.
+DOME_RADIUS = 1.95
+BACKDROP_REACH = 1.97
+# The dome fills every view whose corner rays pass within DOME_RADIUS of the
+# origin: tan(corner angle) < tan(asin(DOME_RADIUS / CAMERA_RADIUS)), which
+# holds for heights up to MAX_BACKDROP_ASPECT times the width.
+MAX_BACKDROP_ASPECT = 1.15
 
 
 class SpecError(ValueError):
@@ -182,6 +240,8 @@ def _extent(obj: dict) -> float:
     return 0.7 * obj['size']
   if kind in ('rod', 'wire'):
     return 0.5 * obj['depth']
+  if kind == 'label':
+    return 0.5 * math.hypot(obj['card'][0], obj['card'][1])
   return 0.5 * obj['size'] * len(obj['body']) * 0.6  # text
 
 
@@ -196,6 +256,8 @@ def _half_height(obj: dict) -> float:
     return obj['minor_radius']
   if kind == 'text':
     return 0.4 * obj['size']
+  if kind == 'label':
+    return 0.5 * obj['card'][1]
   return _extent(obj)
 
 
@@ -492,16 +554,330 @@ def _round_spec(spec):
   return spec
 
 
-def draw_scene(layout: str, scene_seed: int, width: int) -> dict:
-  """The spec for layout 'blender' (object) or 'llff' (forward-facing)."""
+def draw_scene(
+  layout: str, scene_seed: int, width: int, options: dict | None = None
+) -> dict:
+  """The spec for layout 'blender' (object) or 'llff' (forward-facing).
+
+  Args:
+    layout: 'blender' or 'llff'.
+    scene_seed: the content seed, 1..MAX_SCENE_SEED.
+    width: training image width in pixels.
+    options: spec options (OPTIONS; check_options says what each takes).
+      None or {} draws the seed's scene as it always was; otherwise the
+      options are applied to it and recorded under 'options'.
+
+  Returns:
+    The scene spec.
+  """
   if layout == 'blender':
-    return draw_object_scene(scene_seed, width)
-  if layout == 'llff':
-    return draw_forward_scene(scene_seed, width)
-  raise SpecError(f'unknown layout {layout!r}')
+    spec = draw_object_scene(scene_seed, width)
+  elif layout == 'llff':
+    spec = draw_forward_scene(scene_seed, width)
+  else:
+    raise SpecError(f'unknown layout {layout!r}')
+  options = check_options(layout, options)
+  if options:
+    _apply_options(spec, width, options)
+  return spec
+
+
+def scene_parts(spec: dict) -> list[dict]:
+  """Every surface of a spec: floor, wall, ground, backdrop, objects."""
+  parts = [spec.get(k) for k in ('floor', 'wall', 'ground', 'backdrop')]
+  return [p for p in parts if p] + spec['objects']
 
 
 def has_glossy(spec: dict) -> bool:
   """Whether any surface of the spec is glossy or metal."""
-  parts = [spec.get('floor'), spec.get('wall')] + spec['objects']
-  return any(p and p['material']['surface'] != 'diffuse' for p in parts)
+  return any(p['material']['surface'] != 'diffuse' for p in scene_parts(spec))
+
+
+def check_options(layout: str, options: dict | None) -> dict:
+  """Validates spec options; returns them without the unset ones.
+
+  Args:
+    layout: 'blender' or 'llff'.
+    options: {'fine_px': float in FINE_PX_RANGE, 'labels': int in
+      0..MAX_LABELS, 'world': 'dark' | 'bright', 'backdrop': bool (object
+      scenes only)}; None, absent keys, 0 labels and backdrop False mean
+      unset.
+
+  Returns:
+    The set options, in OPTIONS order.
+
+  Raises:
+    SpecError: an unknown option or a value out of range.
+  """
+  options = dict(options or {})
+  unknown = sorted(set(options) - set(OPTIONS))
+  if unknown:
+    raise SpecError(f'unknown spec option(s) {unknown}; known: {OPTIONS}')
+  out = {}
+  fine_px = options.get('fine_px')
+  if fine_px is not None:
+    lo, hi = FINE_PX_RANGE
+    if not lo <= float(fine_px) <= hi:
+      raise SpecError(f'fine_px must be in [{lo}, {hi}] px, got {fine_px}')
+    out['fine_px'] = float(fine_px)
+  labels = options.get('labels') or 0
+  if labels:
+    if int(labels) != labels or not 0 <= labels <= MAX_LABELS:
+      raise SpecError(f'labels must be 0..{MAX_LABELS}, got {labels}')
+    out['labels'] = int(labels)
+  world = options.get('world')
+  if world is not None:
+    if world not in WORLDS:
+      raise SpecError(f'world must be one of {sorted(WORLDS)}, got {world!r}')
+    out['world'] = world
+  if options.get('backdrop'):
+    if layout != 'blender':
+      raise SpecError(
+        'backdrop is for object scenes (forward-facing ones have a wall)'
+      )
+    out['backdrop'] = True
+  return out
+
+
+def _option_rng(spec: dict, option: str) -> np.random.Generator:
+  """The generator of one option: independent of the seed's draws."""
+  salt = 2024 if spec['layout'] == 'blender' else 2025
+  return np.random.default_rng(
+    [spec['scene_seed'], salt, 1 + OPTIONS.index(option)]
+  )
+
+
+def _floor_z(spec: dict) -> float:
+  """The height objects of an object scene stand at (its first draw)."""
+  rng = np.random.default_rng([spec['scene_seed'], 2024])
+  return float(rng.uniform(-0.7, -0.45))
+
+
+def _px_per_unit(spec: dict, width: int, part: dict) -> float:
+  """Pixels per unit where a part is seen, as its own draw used."""
+  fx = focal_px(width)
+  if spec['layout'] == 'blender':
+    return fx / CAMERA_RADIUS
+  if part is spec.get('floor'):
+    y = 3.0
+  else:
+    y = part['location'][1]
+  return fx / (y - FORWARD_CAMERA_Y)
+
+
+def _is_fine(material: dict) -> bool:
+  return (
+    material['pattern'] != 'solid'
+    and material['feature_px'] <= FINE_FEATURE_PX[1]
+  )
+
+
+def _apply_fine_px(spec: dict, width: int, fine_px: float) -> None:
+  """Gives the seed's fine textures and a few more features of ~fine_px."""
+  rng = _option_rng(spec, 'fine_px')
+  candidates = [
+    p
+    for p in scene_parts(spec)
+    if p['kind'] not in ('rod', 'wire', 'label', 'dome', 'ground')
+  ]
+  targets = [p for p in candidates if _is_fine(p['material'])]
+  others = [p for p in candidates if not _is_fine(p['material'])]
+  count = min(FINE_PX_EXTRA_PARTS, len(others))
+  for i in rng.choice(len(others), size=count, replace=False):
+    targets.append(others[int(i)])
+  for part in targets:
+    material = part['material']
+    pattern = str(rng.choice(['stripes', 'checker']))
+    feature = float(rng.uniform(fine_px, FINE_PX_SPREAD * fine_px))
+    ppu = _px_per_unit(spec, width, part)
+    material.update(
+      pattern=pattern,
+      feature_px=round(feature, 3),
+      scale=round(texture_scale(pattern, feature / ppu), 5),
+    )
+
+
+def _label_lines(rng: np.random.Generator, chars: int, lines: int):
+  """Lines of random words, each exactly `chars` characters long."""
+  out = []
+  for _ in range(lines):
+    line = str(rng.choice(LABEL_WORDS))
+    while len(line) < chars:
+      line += ' ' + str(rng.choice(LABEL_WORDS))
+    out.append(line[:chars].strip().ljust(chars)[:chars])
+  return out
+
+
+def draw_label(rng: np.random.Generator, ppu: float, stroke_px: float) -> dict:
+  """Draws a card with lines of printed text (before placement).
+
+  The text's font size makes its strokes stroke_px wide at ppu pixels per
+  unit; as many characters as fit 0.6 units (3 at least) and 2-4 lines, as
+  many as fit 0.45 units (1 at least), are printed on it, with margins of
+  about half a font size.
+
+  Args:
+    rng: the option's generator.
+    ppu: pixels per unit where the card stands.
+    stroke_px: the stroke width of the text, pixels.
+
+  Returns:
+    {'kind': 'label', 'lines', 'text_size' (font size, units), 'stroke_px',
+    'card' [width, height, thickness] (units), 'material' (the card's),
+    'ink' (the text's linear RGB)}.
+  """
+  em = stroke_px / (STROKE_PER_EM * ppu)
+  chars = int(np.clip(0.6 / (CHAR_ADVANCE_EM * em), 3, 14))
+  fit = 1 + int((0.45 - CAP_HEIGHT_EM * em) / (LINE_PITCH_EM * em))
+  lines = int(min(rng.integers(2, 5), max(fit, 1)))
+  card_w = CHAR_ADVANCE_EM * em * chars + 1.0 * em
+  card_h = LINE_PITCH_EM * em * (lines - 1) + CAP_HEIGHT_EM * em + 0.8 * em
+  surface = str(rng.choice(['diffuse', 'glossy']))
+  material = draw_material(rng, ppu, surface=surface, pattern='solid')
+  lum = np.array([0.2126, 0.7152, 0.0722])
+  paper, ink = material['color1'], material['color2']
+  if np.dot(paper, lum) < np.dot(ink, lum):
+    paper, ink = ink, paper
+  material['color1'], material['color2'] = paper, ink
+  return {
+    'kind': 'label',
+    'lines': _label_lines(rng, chars, lines),
+    'text_size': em,
+    'stroke_px': round(float(stroke_px), 3),
+    'card': [card_w, card_h, 0.02],
+    'material': material,
+    'ink': ink,
+  }
+
+
+def _apply_labels(spec: dict, width: int, count: int, fine_px) -> None:
+  """Adds `count` printed-text cards standing on the floor."""
+  rng = _option_rng(spec, 'labels')
+  fx = focal_px(width)
+  for _ in range(count):
+    drawn_stroke = float(rng.uniform(*LABEL_STROKE_PX))
+    stroke = fine_px if fine_px is not None else drawn_stroke
+    if spec['layout'] == 'blender':
+      ppu = fx / CAMERA_RADIUS
+      label = draw_label(rng, ppu, stroke)
+      radius = float(np.sqrt(rng.uniform()) * 0.7)
+      angle = float(rng.uniform(0.0, 2.0 * math.pi))
+      # Upright (local y up), printed side (local +z) facing outwards.
+      yaw = angle + math.pi / 2 + float(rng.uniform(-0.4, 0.4))
+      half_h = 0.5 * label['card'][1]
+      centre = np.array(
+        [
+          radius * math.cos(angle),
+          radius * math.sin(angle),
+          _floor_z(spec) + half_h,
+        ]
+      )
+      extent = _extent(label)
+      reach = np.linalg.norm(centre) + extent
+      if reach > CONTENT_RADIUS:
+        centre *= max(CONTENT_RADIUS - extent, 0.0) / np.linalg.norm(centre)
+      location = list(centre)
+    else:
+      wall_y = spec['wall']['location'][1]
+      y = float(rng.uniform(1.8, wall_y - 1.0))
+      label = draw_label(rng, fx / (y - FORWARD_CAMERA_Y), stroke)
+      half_width = 0.6 * HALF_FOV_TAN * (y - FORWARD_CAMERA_Y)
+      x = float(rng.uniform(-half_width, half_width))
+      # Facing the cameras (printed side towards -y).
+      yaw = float(rng.uniform(-0.4, 0.4))
+      location = [x, y, 0.5 * label['card'][1]]
+    label['location'] = location
+    label['rotation'] = [math.pi / 2, 0.0, yaw]
+    for key in ('text_size', 'card', 'location', 'rotation'):
+      label[key] = _round(
+        [float(v) for v in label[key]]
+        if isinstance(label[key], list)
+        else float(label[key])
+      )
+    spec['objects'].append(label)
+
+
+def _apply_world(spec: dict, world: str) -> None:
+  """Replaces the world and sun strengths by a dark or bright pair."""
+  rng = _option_rng(spec, 'world')
+  world_range, sun_range = WORLDS[world]
+  spec['lighting']['world_strength'] = round(
+    float(rng.uniform(*world_range)), 3
+  )
+  spec['lighting']['sun_strength'] = round(float(rng.uniform(*sun_range)), 3)
+
+
+def _apply_backdrop(spec: dict, width: int) -> None:
+  """Adds a textured dome and a ground disk around an object scene."""
+  rng = _option_rng(spec, 'backdrop')
+  fx = focal_px(width)
+  ground_z = _floor_z(spec) - (0.1 if spec.get('floor') else 0.0)
+  # The dome's inner side is seen 4 to 6 units away, mostly far.
+  spec['backdrop'] = {
+    'kind': 'dome',
+    'radius': DOME_RADIUS,
+    'location': [0.0, 0.0, 0.0],
+    'material': draw_material(rng, fx / 5.5, surface='diffuse'),
+  }
+  spec['ground'] = {
+    'kind': 'ground',
+    'radius': round(math.sqrt(BACKDROP_REACH**2 - ground_z**2), 5),
+    'location': [0.0, 0.0, round(ground_z, 5)],
+    'material': draw_material(rng, fx / CAMERA_RADIUS, surface='diffuse'),
+  }
+
+
+def _apply_options(spec: dict, width: int, options: dict) -> None:
+  """Applies checked spec options to a drawn spec, in OPTIONS order."""
+  if 'fine_px' in options:
+    _apply_fine_px(spec, width, options['fine_px'])
+  if 'labels' in options:
+    _apply_labels(spec, width, options['labels'], options.get('fine_px'))
+  if 'world' in options:
+    _apply_world(spec, options['world'])
+  if options.get('backdrop'):
+    _apply_backdrop(spec, width)
+  spec['options'] = dict(options)
+
+
+def add_option_flags(parser) -> None:
+  """Adds the spec options as flags of an argparse parser."""
+  parser.add_argument(
+    '--fine_px',
+    type=float,
+    default=None,
+    help='Spec option: the finest textures and printed text get features '
+    f'of this many pixels ({FINE_PX_RANGE[0]}-{FINE_PX_RANGE[1]}).',
+  )
+  parser.add_argument(
+    '--labels',
+    type=int,
+    default=0,
+    help=f'Spec option: cards with printed text (0-{MAX_LABELS}).',
+  )
+  parser.add_argument(
+    '--world',
+    choices=sorted(WORLDS),
+    default=None,
+    help='Spec option: dark or bright lighting instead of the drawn one.',
+  )
+  parser.add_argument(
+    '--backdrop',
+    action='store_true',
+    help='Spec option (object scenes): a textured dome and ground inside '
+    'the near/far bounds, so no pixel is empty (alpha 1 everywhere).',
+  )
+
+
+def options_from_args(args) -> dict:
+  """The spec options of parsed add_option_flags flags (unset left out)."""
+  options = {}
+  if args.fine_px is not None:
+    options['fine_px'] = args.fine_px
+  if args.labels:
+    options['labels'] = args.labels
+  if args.world is not None:
+    options['world'] = args.world
+  if args.backdrop:
+    options['backdrop'] = True
+  return options
