@@ -348,6 +348,42 @@ def _borrowed_steps(report, names=lambda name: name) -> list[str]:
   return out
 
 
+def _summary_row(label: str, summary: dict) -> str:
+  """One config's row of mean +/- std over scenes (the summary columns)."""
+  return (
+    f'| {label} | {summary["num_params"]["mean"]:,.0f} | '
+    f'{_pm(summary, "psnr")} | {_pm(summary, "ssim", 3)} | '
+    f'{_pm(summary, "lpips", 4)} | {_pm(summary, "defocus_psnr")} | '
+    f'{_pm(summary, "defocus_ssim", 3)} | '
+    f'{_pm(summary, "defocus_lpips", 4)} | {_pm(summary, "floor_psnr")} | '
+    f'{_pm(summary, "own_a0_psnr")} | {_pm(summary, "defocus_gain_db")} | '
+    f'{_pm(summary, "coc_0_2_psnr")} | {_pm(summary, "coc_2_6_psnr")} | '
+    f'{_pm(summary, "coc_6_12_psnr")} |'
+  )
+
+
+def _split_tables(report: dict, names) -> list[str]:
+  """The means over each split of the validation set ('tune', 'test')."""
+  splits = report.get('split_summary', {})
+  lines = []
+  for split in ('tune', 'test'):
+    rows = {c: by[split] for c, by in splits.items() if split in by}
+    if not rows:
+      continue
+    scenes = sorted({s for summary in rows.values() for s in summary['scenes']})
+    lines += [
+      '',
+      f'Mean +/- std over the **{split}** scenes ({", ".join(scenes)}):',
+      '',
+      '| config | params | A = 0 PSNR | A = 0 SSIM | A = 0 LPIPS | defocus '
+      'PSNR | defocus SSIM | defocus LPIPS | floor | own A = 0 | gain | '
+      'CoC 0-2 | CoC 2-6 | CoC 6-12 |',
+      '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+    ]
+    lines += [_summary_row(names(c), summary) for c, summary in rows.items()]
+  return lines
+
+
 def unseen_section(report, result):
   """The validation set of unseen scenes: per scene and mean +/- std."""
   names = result.names
@@ -388,16 +424,8 @@ def unseen_section(report, result):
     return f'{names(config)} (mean +/- std)'
 
   for config, summary in report['summary'].items():
-    lines.append(
-      f'| {label(config, summary)} | {summary["num_params"]["mean"]:,.0f} | '
-      f'{_pm(summary, "psnr")} | {_pm(summary, "ssim", 3)} | '
-      f'{_pm(summary, "lpips", 4)} | {_pm(summary, "defocus_psnr")} | '
-      f'{_pm(summary, "defocus_ssim", 3)} | '
-      f'{_pm(summary, "defocus_lpips", 4)} | {_pm(summary, "floor_psnr")} | '
-      f'{_pm(summary, "own_a0_psnr")} | {_pm(summary, "defocus_gain_db")} | '
-      f'{_pm(summary, "coc_0_2_psnr")} | {_pm(summary, "coc_2_6_psnr")} | '
-      f'{_pm(summary, "coc_6_12_psnr")} |'
-    )
+    lines.append(_summary_row(label(config, summary), summary))
+  lines += _split_tables(report, names)
   with_regions = {
     c: s
     for c, s in report['summary'].items()

@@ -1,8 +1,13 @@
 """Configs on the validation set of unseen scenes, for equal training time.
 
   python benchmarks/unseen_scenes.py [--configs=default,ipe]
-    [--budget_s=900] [--data_root=data/validation] [--scenes=object_1,...]
+    [--budget_s=900] [--data_root=data/validation]
+    [--split=tune|test|all | --scenes=object_1,...]
     [--work_dir=/tmp/nerfocus_unseen] [--name=unseen_scenes]
+
+The scenes are a split of data/validation/splits.json: 'tune' (defaults
+are chosen on it, the default), 'test' (reported, never used to choose) or
+'all'; the means are reported for each split a run covers.
 
 The yardstick every CPU default is chosen on (README, 'Choosing defaults').
 Each config trains on every scene of the validation set
@@ -68,7 +73,11 @@ import scoring  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 
 BENCHMARK = 'unseen_scenes'
-SCENES = ('object_1', 'object_2', 'forward_3', 'forward_4')
+# The scenes the defaults were first chosen on, the 'tune' split of a
+# validation set without a splits.json.
+FIRST_SCENES = ('object_1', 'object_2', 'forward_3', 'forward_4')
+SPLIT_NAMES = ('tune', 'test')
+SPLITS_FILE = 'splits.json'
 # Their difference (800 steps, ~20 s) must dwarf the noise in start-up and
 # compilation time on a shared machine; (100, 400) let it halve or double.
 CALIBRATION_STEPS = (200, 1000)
@@ -336,6 +345,25 @@ def run_one(name, config, scene, args, configs=None) -> dict | None:
   return result
 
 
+def load_splits(data_root: str) -> dict[str, list[str]]:
+  """{'tune': [...], 'test': [...]} of the validation set's scenes."""
+  path = os.path.join(data_root, SPLITS_FILE)
+  if not os.path.isfile(path):
+    return {'tune': list(FIRST_SCENES), 'test': []}
+  splits = utils.load_json(path)
+  return {name: list(splits[name]) for name in SPLIT_NAMES}
+
+
+def split_summaries(runs: list[dict], splits: dict[str, list[str]]) -> dict:
+  """summarise() over each split's scenes among the runs (where any ran)."""
+  out = {}
+  for name, scenes in splits.items():
+    chosen = [r for r in runs if r['scene'] in scenes]
+    if chosen:
+      out[name] = summarise(chosen)
+  return out
+
+
 def summarise(results: list[dict]) -> dict:
   """Mean and std over scenes of every metric, for one config.
 
@@ -425,7 +453,16 @@ def main():
   parser.add_argument(
     '--configs', default='default,ipe', help=common.CONFIGS_HELP
   )
-  parser.add_argument('--scenes', default=','.join(SCENES))
+  parser.add_argument(
+    '--split',
+    default='tune',
+    choices=(*SPLIT_NAMES, 'all'),
+    help="Scenes of data_root's splits.json: tune (choose on it), test "
+    '(report it) or all.',
+  )
+  parser.add_argument(
+    '--scenes', default=None, help='Comma-separated scenes (not --split).'
+  )
   parser.add_argument(
     '--data_root', default=os.path.join(common.REPO, 'data', 'validation')
   )
@@ -473,8 +510,15 @@ def main():
       f'--steps_as={args.steps_as} is neither in --configs nor one of '
       f'{", ".join(common.CONFIGS)}'
     )
+  splits = load_splits(args.data_root)
+  if args.scenes is not None:
+    wanted = list(filter(None, args.scenes.split(',')))
+  elif args.split == 'all':
+    wanted = splits['tune'] + splits['test']
+  else:
+    wanted = splits[args.split]
   scenes, missing = [], []
-  for scene in filter(None, args.scenes.split(',')):
+  for scene in wanted:
     ok = os.path.isfile(os.path.join(args.data_root, scene, 'scene_info.json'))
     (scenes if ok else missing).append(scene)
   for scene in missing:
@@ -493,6 +537,7 @@ def main():
     'budget_s': args.budget_s,
     'scenes': scenes,
     'missing_scenes': missing,
+    'splits': splits,
     # A copy: keep_earlier adds carried-over configs here, not to the runs.
     'configs': {name: c.to_json() for name, c in config_files.items()},
     'runs': {},
@@ -519,6 +564,9 @@ def main():
       continue
     report['runs'][name] = runs
     report['summary'][name] = summarise(runs)
+  report['split_summary'] = {
+    name: split_summaries(runs, splits) for name, runs in report['runs'].items()
+  }
   utils.save_json(out_path, report)
   plot(report, os.path.join(out_dir, f'{args.name}.png'))
   print(f'wrote {os.path.relpath(out_path, common.REPO)} and .png')

@@ -177,3 +177,26 @@ def test_a_run_of_another_config_is_an_error_on_reuse(unseen, tmp_path):
   (tmp_path / 'ipe_object_1' / 'unseen_result.json').write_text('{}')
   with pytest.raises(SystemExit, match='was trained from .*demo.gin'):
     unseen.run_one('ipe', ipe, 'object_1', args)
+
+
+def test_splits_come_from_the_validation_set(unseen, tmp_path):
+  shipped = unseen.load_splits(os.path.join(REPO, 'data', 'validation'))
+  assert set(unseen.FIRST_SCENES) <= set(shipped['tune'])
+  assert shipped['test'] and not set(shipped['tune']) & set(shipped['test'])
+  # A validation set without a splits.json is the first four, all tune.
+  assert unseen.load_splits(str(tmp_path)) == {
+    'tune': list(unseen.FIRST_SCENES),
+    'test': [],
+  }
+
+
+def test_split_summaries_mean_over_each_splits_scenes(unseen):
+  runs = [
+    {'scene': scene, 'psnr': psnr, 'num_params': 1}
+    for scene, psnr in (('a', 30.0), ('b', 32.0), ('c', 20.0))
+  ]
+  out = unseen.split_summaries(runs, {'tune': ['a', 'b'], 'test': ['c', 'd']})
+  assert out['tune']['psnr']['mean'] == 31.0
+  assert out['test']['psnr']['mean'] == 20.0
+  assert out['test']['scenes'] == ['c']
+  assert unseen.split_summaries(runs, {'tune': ['x'], 'test': []}) == {}
