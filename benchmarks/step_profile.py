@@ -8,10 +8,12 @@ grid, the config's batch), traces --steps steps with jax.profiler and sums
 the time of every XLA operation the trace records (loops are containers;
 their bodies' operations are counted, not the loops). Each operation is
 assigned a part from the source path XLA records for it (the compiled
-program's op_name metadata): the grid's gathers, its table gradient (the
-scatter-add of the gathers' transpose), the rest of the grid (corners,
-weights, downweighting), the MLPs, the frustum Gaussians, sampling and
-compositing, and the optimiser (Adam, the finite checks, the kernel draw).
+program's op_name metadata: Flax module and method names, JAX named
+scopes): the grid's gathers, its table gradient (the scatter-add of the
+gathers' transpose), the rest of the grid (corners, weights,
+downweighting), the MLPs, a proposal grid and its interlevel loss, the
+frustum Gaussians, sampling and resampling, compositing, and the rest
+(the optimiser, the colour loss, the finite checks, the kernel draw).
 Forward and backward are told apart. Runs in one process, on the host's
 JAX devices (one CPU device unless XLA_FLAGS says otherwise); operation
 times are summed over threads, so a part's share, not its sum, is what to
@@ -46,9 +48,11 @@ PARTS = (
   'grid: table gradient (scatter-add)',
   'grid: corners, weights, downweighting',
   'MLPs',
+  'proposal grid and interlevel loss',
   'frustum Gaussians',
-  'sampling and compositing',
-  'optimiser, finite checks, kernel draw',
+  'sampling and resampling',
+  'compositing',
+  'optimiser, colour loss, finite checks, kernel draw',
 )
 
 
@@ -96,11 +100,15 @@ def part_of(op: str, source: str) -> str:
     return PARTS[2]
   if 'mlp' in path or 'coarse_mlp' in path:
     return PARTS[3]
-  if 'Model._encode' in path:
+  if {'proposal', 'Model._proposal_weights', 'interlevel_loss'} & set(path):
     return PARTS[4]
-  if any('Model' in p for p in path):
+  if 'Model._encode' in path:
     return PARTS[5]
-  return PARTS[6]
+  if 'Model._sample' in path:
+    return PARTS[6]
+  if 'composite' in path:
+    return PARTS[7]
+  return PARTS[8]
 
 
 def is_backward(source: str) -> bool:

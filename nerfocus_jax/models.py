@@ -440,6 +440,27 @@ class Model(nn.Module):
       )
     return x, None
 
+  def _sample(
+    self,
+    rng: Optional[jax.Array],
+    rays: utils.Rays,
+    tdist: Optional[jax.Array],
+    weights: Optional[jax.Array],
+    num_samples: int,
+  ) -> jax.Array:
+    """A level's interval endpoints [..., num_samples + 1].
+
+    The first level's are stratified between near and far; each later
+    level's resampled from the previous level's endpoints and weights.
+    """
+    if tdist is None:
+      return stepfun.sample_intervals(
+        rng, rays.near, rays.far, num_samples, self.lindisp
+      )
+    return stepfun.resample_intervals(
+      rng, tdist, weights, num_samples, self.resample_padding
+    )
+
   def _proposal_weights(self, tdist: jax.Array, rays: utils.Rays) -> jax.Array:
     """The proposal's compositing weights [..., n] of the intervals.
 
@@ -505,14 +526,7 @@ class Model(nn.Module):
     tdist, weights = None, None
     for level, num_samples in enumerate(self.num_samples):
       key, rng = random_split(rng)
-      if level == 0:
-        tdist = stepfun.sample_intervals(
-          key, rays.near, rays.far, num_samples, self.lindisp
-        )
-      else:
-        tdist = stepfun.resample_intervals(
-          key, tdist, weights, num_samples, self.resample_padding
-        )
+      tdist = self._sample(key, rays, tdist, weights, num_samples)
       is_coarse = level < len(self.num_samples) - 1
       if is_coarse and self.proposal is not None:
         weights = self._proposal_weights(tdist, rays)
@@ -527,9 +541,10 @@ class Model(nn.Module):
       if inside is not None:
         # The box bounds the scene: no density outside it.
         density = density * inside
-      out = render.volumetric_rendering(
-        rgb, density, tdist, rays.directions, self.white_bkgd
-      )
+      with jax.named_scope('composite'):
+        out = render.volumetric_rendering(
+          rgb, density, tdist, rays.directions, self.white_bkgd
+        )
       weights = out['weights']
       out['tdist'] = tdist
       outputs.append(out)

@@ -173,9 +173,10 @@ def _batch_loss(
   fine = outputs[-1]
   for proposal in outputs[:-1]:
     if 'rgb' not in proposal:
-      loss = loss + config.interlevel_loss_mult * stepfun.lossfun_outer(
-        fine['tdist'], fine['weights'], proposal['tdist'], proposal['weights']
-      )
+      with jax.named_scope('interlevel_loss'):
+        loss = loss + config.interlevel_loss_mult * stepfun.lossfun_outer(
+          fine['tdist'], fine['weights'], proposal['tdist'], proposal['weights']
+        )
   return loss, losses
 
 

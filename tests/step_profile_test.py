@@ -44,5 +44,10 @@ def test_ops_are_attributed_to_parts(step_profile):
   assert part('dot.66', sources['dot.66']).startswith('grid: corners')
   assert part('dot.7', sources['dot.7']) == 'MLPs'
   assert part('add.9', sources['add.9']).startswith('optimiser')
+  assert (
+    part('x', 'jit(f)/jvp(Model)/Model._sample/sort')
+    == 'sampling and resampling'
+  )
+  assert part('x', 'jit(f)/interlevel_loss/add').startswith('proposal')
   assert step_profile.is_backward(sources['scatter.3'])
   assert not step_profile.is_backward(sources['gather.1'])
