@@ -68,6 +68,23 @@ def blur_weights(w: jax.Array, padding: float) -> jax.Array:
   return 0.5 * (w_max[..., :-1] + w_max[..., 1:]) + padding
 
 
+def searchsorted(a: jax.Array, v: jax.Array, side: str = 'left') -> jax.Array:
+  """jnp.searchsorted over the last axis of batches of sorted rows.
+
+  Args:
+    a: [..., n] rows sorted along the last axis.
+    v: [..., m] queries (the same batch shape).
+    side: 'left' (the first index i with a[i] >= v) or 'right' (a[i] > v).
+
+  Returns:
+    [..., m] int32 insertion indices in [0, n].
+  """
+  flat_a = a.reshape(-1, a.shape[-1])
+  flat_v = v.reshape(-1, v.shape[-1])
+  idx = jax.vmap(functools.partial(jnp.searchsorted, side=side))(flat_a, flat_v)
+  return idx.reshape(v.shape).astype(jnp.int32)
+
+
 def sample_pdf(
   rng: Optional[jax.Array], t: jax.Array, w: jax.Array, num_samples: int
 ) -> jax.Array:
@@ -105,16 +122,11 @@ def sample_pdf(
       rng, cdf.shape[:-1] + (num_samples,), maxval=s - _EPS
     )
     u = jnp.minimum(u, 1.0 - _EPS)
-  # For every u, find the CDF bin it falls into; interpolate inside it.
-  mask = u[..., None, :] >= cdf[..., :, None]
-
-  def find_interval(x):
-    x0 = jnp.max(jnp.where(mask, x[..., None], x[..., :1, None]), axis=-2)
-    x1 = jnp.min(jnp.where(~mask, x[..., None], x[..., -1:, None]), axis=-2)
-    return x0, x1
-
-  t0, t1 = find_interval(t)
-  cdf0, cdf1 = find_interval(cdf)
+  # The CDF bin every u falls into: cdf[i0] <= u < cdf[i0 + 1].
+  i1 = jnp.clip(searchsorted(cdf, u, 'right'), 1, cdf.shape[-1] - 1)
+  i0 = i1 - 1
+  take = functools.partial(jnp.take_along_axis, axis=-1)
+  t0, t1, cdf0, cdf1 = take(t, i0), take(t, i1), take(cdf, i0), take(cdf, i1)
   frac = jnp.nan_to_num((u - cdf0) / (cdf1 - cdf0), nan=0.0)
   frac = jnp.clip(frac, 0, 1)
   return t0 + frac * (t1 - t0)
@@ -165,10 +177,11 @@ def outer_bound(t: jax.Array, t_env: jax.Array, w_env: jax.Array) -> jax.Array:
   m = w_env.shape[-1]
   # Envelope interval k overlaps [a, b] iff e_{k+1} > a and e_k < b: from the
   # one holding a (e_k <= a) to the one holding b from the left (e_k < b).
-  below = jnp.sum(t_env[..., None, :] <= t[..., :, None], axis=-1)
-  before = jnp.sum(t_env[..., None, :] < t[..., :, None], axis=-1)
-  lo = jnp.clip(below[..., :-1] - 1, 0, m - 1)
-  hi = jnp.clip(before[..., 1:], 0, m)
+  t_env = jnp.broadcast_to(t_env, t.shape[:-1] + t_env.shape[-1:])
+  below = searchsorted(t_env, t[..., :-1], 'right')
+  before = searchsorted(t_env, t[..., 1:], 'left')
+  lo = jnp.clip(below - 1, 0, m - 1)
+  hi = jnp.clip(before, 0, m)
   take = functools.partial(jnp.take_along_axis, axis=-1)
   return jnp.maximum(take(cw, hi) - take(cw, lo), 0.0)
 
