@@ -286,6 +286,34 @@ def grid_speed_interleaved_section(report, result):
   return lines
 
 
+def speed_against_section(report, result):
+  """This checkout's train steps against an older commit's, in rounds."""
+  base = report['baseline']
+  lines = [
+    f'Baseline: commit {base["commit"]}, config `{base["config"]}`; this: '
+    f'commit {report["commit"]}, on `{report["data_dir"]}`.',
+    '',
+    '| config | params | samples | step ms (wall) | baseline ms | speed-up '
+    '(wall) | speed-up (CPU) | per round (wall) |',
+    '|---|---|---|---|---|---|---|---|',
+  ]
+  for r in report['results']:
+    rounds = ', '.join(f'{x:.2f}' for x in r['speedup_per_round'])
+    samples = '+'.join(str(n) for n in r['num_samples'] or ())
+    lines.append(
+      f'| {result.names(r["config"])} | {r["num_params"]:,} | {samples} | '
+      f'{r["step_s"] * 1e3:.1f} | {r["baseline_step_s"] * 1e3:.1f} | '
+      f'{r["speedup"]:.2f}x | {r["cpu_speedup"]:.2f}x | {rounds} |'
+    )
+  lines += [
+    '',
+    'A round runs the baseline checkout, then this one; a speed-up is the '
+    'median of the per-round ratios.',
+    '',
+  ]
+  return lines
+
+
 def _run_name(row, names):
   """A staged run's name (common.seed_run_name), its parts renamed."""
   config = row.get('config', row.get('method'))
@@ -838,6 +866,11 @@ SECTIONS = (
     'Train steps timed side by side ({stem})',
     'grid_speed/grid_speed_interleaved*.json',
     grid_speed_interleaved_section,
+  ),
+  Section(
+    'Train steps against an older commit ({stem})',
+    'speed_against/speed_against*.json',
+    speed_against_section,
   ),
   Section(
     'Speed against accuracy ({stem})',
