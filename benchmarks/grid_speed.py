@@ -25,31 +25,8 @@ configs' steps cost the same (unseen_scenes.py --steps_as). Writes
 benchmarks/results/grid_speed/NAME.json (--name, default
 grid_speed_interleaved).
 
-Formulations of the grid read measured on the 2-core CPU (train step of
-grid_multisample, 6 multisamples, batch 512, 32 + 32 samples):
-* all 12 levels in one program, each level's corners gathered from its
-  slice of the table and summed by multiply-and-reduce: 7.8 s. Profiling
-  (jax.profiler's perfetto trace) showed copy and select fusions taking
-  nearly all of it: XLA fused the multisample points' computation into
-  every corner index of every level and recomputed it there, and copied
-  each level's block into the stacked result;
-* the same with the weighted sum as one einsum (a dot): 0.78 s;
-* all levels as broadcasts over a level axis: worse (1.3 s for the
-  forward and backward), the same fusion problem at larger size;
-* jax.lax.optimization_barrier around the points or the indices: no
-  change (XLA's CPU pipeline removes barriers before fusion);
-* the levels as a lax.scan, one gather and one dot per level (grid.py):
-  0.29-0.40 s; rematerialising the scan body in the backward pass instead
-  of stacking its residuals costs nothing measurable and saves memory;
-* two scans, over the dense and over the hashed levels, so each level
-  computes only its own index instead of both picked by jnp.where: no
-  gain (default, 4 alternating runs of --repeats=5 on 2 idle cores: train
-  step 0.100-0.102 s against 0.078-0.107, field forward + backward
-  0.106-0.120 s against 0.075-0.082), so the one scan stays.
-Earlier, in the one-program form, per-level gathers from slices were about
-10% faster than one gather from the whole table (a scan cannot slice levels
-of different sizes, so it gathers from the whole table with offsets),
-jnp.take with clipping 7% slower, and a bfloat16 table 11% slower.
+The formulations of the grid read measured with it are in
+docs/experiments.md, 'Grid read formulation'.
 """
 
 import argparse
