@@ -41,6 +41,9 @@ class Config:
   # LLFF, COLMAP, transforms (without split lists): every llffhold-th image
   # is a test image.
   llffhold: int = 8
+  # transforms and COLMAP: leave out the photos the capture names but that
+  # are not on disk (saying how many) instead of stopping with their names.
+  skip_missing_images: bool = False
   use_ndc: bool = False  # LLFF forward-facing scenes: rays in NDC.
   near: float = 2.0  # Blender near bound (LLFF takes bounds from the data).
   far: float = 6.0  # Blender far bound.

@@ -5,6 +5,7 @@ model (world-to-camera, OpenCV axes) with images/; pycolmap reads it (and
 the binary model it writes back). Loaded rays must be the Blender layout's.
 """
 
+import json
 import os
 import shutil
 import sys
@@ -196,3 +197,79 @@ def test_unregistered_image_in_model_is_an_error(tiny_scene, tmp_path):
   # the loader names it.
   with pytest.raises(datasets.DataError, match=rf'{name}.*unregistered'):
     _load(out, 'train')
+
+
+def _remove_photos(out, names, folder='images'):
+  for name in names:
+    os.remove(os.path.join(out, folder, name))
+
+
+def test_missing_photos_are_counted_and_skipped(tiny_scene, tmp_path, capsys):
+  out = str(tmp_path / 'col')
+  export_capture.export_colmap(tiny_scene, out, num_points=300)
+  # Every photo its own lens: aperture 0.01 x its place in the name order.
+  names = sorted(os.listdir(os.path.join(out, 'images')))
+  lenses = {n: {'aperture': 0.01 * i, 'focus_distance': 3.0}
+            for i, n in enumerate(names)}  # fmt: skip
+  with open(os.path.join(out, 'lens.json'), 'w') as f:
+    json.dump(lenses, f)
+  full = {
+    name: ds.camtoworlds[i]
+    for ds in (_load(out, 'train'), _load(out, 'test'))
+    for i, name in enumerate(ds.names)
+  }
+  missing = ['test_r_1.png', 'train_r_10.png', 'train_r_3.png']
+  _remove_photos(out, missing)
+  images_file = os.path.join(out, 'sparse', '0', 'images.txt')
+  with pytest.raises(datasets.DataError) as err:
+    _load(out, 'train')
+  assert str(err.value) == (
+    f'3 of 14 photos named by {images_file} are missing from '
+    f'{os.path.join(out, "images")}: test_r_1.png, train_r_10.png, '
+    'train_r_3.png; set Config.skip_missing_images = True to train on the '
+    'other 11'
+  )
+  capsys.readouterr()
+  test = _load(out, 'test', llffhold=4, skip_missing_images=True)
+  train = _load(out, 'train', llffhold=4, skip_missing_images=True)
+  assert capsys.readouterr().err.startswith(
+    f'{images_file}: skipped 3 of 14 photos, missing from'
+  )
+  # The hold-out runs over the photos left (sorted by name); lens.json may
+  # name the missing ones.
+  kept = [n for n in names if n not in missing]
+  assert test.names == kept[::4]
+  assert sorted(train.names) == sorted(set(kept) - set(kept[::4]))
+  for ds in (train, test):
+    for i, name in enumerate(ds.names):
+      np.testing.assert_allclose(ds.camtoworlds[i], full[name])
+    np.testing.assert_allclose(
+      ds.lens_apertures,
+      [lenses[n]['aperture'] for n in ds.names],
+      rtol=1e-6,
+    )
+    assert ds.all_camtoworlds.shape == (11, 3, 4)
+  assert train.bounds.rule == 'points'
+
+
+def test_missing_photos_at_the_factor(tiny_scene, tmp_path):
+  out = str(tmp_path / 'col')
+  export_capture.export_colmap(tiny_scene, out, max_frames=3, downsample=2)
+  # Only the half-size copies shipped: factor 2 reads them, factor 1 has
+  # no photo at all.
+  shutil.rmtree(os.path.join(out, 'images'))
+  half = _load(out, 'train', factor=2)
+  assert half.size == 4 and half.images.shape[1:3] == (8, 8)
+  with pytest.raises(
+    datasets.DataError,
+    match=r'^all 5 photos named by .*images\.txt are missing from .*/images: '
+    r'test_r_0\.png, test_r_1\.png, train_r_0\.png, \.\.\.$',
+  ):
+    _load(out, 'train', skip_missing_images=True)
+  # A half-size copy missing: the full-size photo would be read instead.
+  _remove_photos(out, ['train_r_1.png'], 'images_2')
+  with pytest.raises(
+    datasets.DataError,
+    match=r'^1 of 5 .* missing from .*/images: train_r_1\.png; set',
+  ):
+    _load(out, 'train', factor=2)

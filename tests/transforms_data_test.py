@@ -240,11 +240,15 @@ def test_missing_image_names_file_and_bad_model_in_pinhole(
     tiny_scene, out, max_frames=3, with_extension=False
   )
   os.remove(os.path.join(out, 'images', 'train_r_2.png'))
-  with pytest.raises(datasets.DataError, match=r'train_r_2\.png: image file'):
+  with pytest.raises(
+    datasets.DataError,
+    match=r'1 of 5 photos named by .*transforms\.json are missing from '
+    r'.*images: train_r_2\.png; set',
+  ):
     _load(out, 'train')
   path = _edit(out, lambda m: m.update(camera_model='PINHOLE', k1=0.1))
   with pytest.raises(datasets.DataError, match='distortion coefficients'):
-    _load(out, 'test')
+    _load(out, 'test', skip_missing_images=True)
   assert os.path.isfile(path)
 
 
@@ -324,3 +328,128 @@ def test_render_path_orbits_object_captures(tiny_scene, tmp_path):
   # Every pose looks at the centre the cameras look at (the origin).
   to_centre = -path[:, :, 3] / np.linalg.norm(path[:, :, 3], axis=-1)[:, None]
   np.testing.assert_allclose(-path[:, :, 2], to_centre, atol=1e-4)
+
+
+def _remove_photos(out, names, folder='images'):
+  for name in names:
+    os.remove(os.path.join(out, folder, name))
+
+
+def test_missing_photos_are_counted_and_named(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out)
+  _remove_photos(out, [f'train_r_{i}.png' for i in (1, 4, 7, 9)])
+  with pytest.raises(datasets.DataError) as err:
+    _load(out, 'test')
+  images = os.path.join(out, 'images')
+  assert str(err.value) == (
+    f'4 of 14 photos named by {os.path.join(out, "transforms.json")} are '
+    f'missing from {images}: train_r_1.png, train_r_4.png, train_r_7.png, '
+    '...; set Config.skip_missing_images = True to train on the other 10'
+  )
+  # With the option the other frames load; the explicit split lists lose
+  # the missing ones.
+  train = _load(out, 'train', skip_missing_images=True)
+  want = [f'train_r_{i}.png' for i in (0, 2, 3, 5, 6, 8, 10, 11)]
+  assert train.names == want
+  np.testing.assert_array_equal(train.frame_indices, [0, 2, 3, 5, 6, 8, 10, 11])
+  # Every photo missing, or all of a split's: errors even with the option.
+  _remove_photos(out, ['test_r_0.png', 'test_r_1.png'])
+  with pytest.raises(
+    datasets.DataError,
+    match=r'the test split .* is empty once the 6 missing photos are skipped',
+  ):
+    _load(out, 'test', skip_missing_images=True)
+  _remove_photos(out, [n for n in os.listdir(images)])
+  with pytest.raises(
+    datasets.DataError,
+    match=r'^all 14 photos named by .*transforms\.json are missing from '
+    r'.*images: train_r_0\.png, train_r_1\.png, train_r_2\.png, \.\.\.$',
+  ):
+    _load(out, 'train', skip_missing_images=True)
+
+
+def test_skip_missing_images_keeps_frames_aligned(tiny_scene, tmp_path, capsys):
+  out = str(tmp_path / 'cap')
+
+  def intrinsics(i, focal, size):
+    # Every frame its own focal length, so a shifted camera shows.
+    return focal * (1 + 0.05 * i), focal, size[0] / 2, size[1] / 2
+
+  export_capture.export_transforms(
+    tiny_scene, out, split_lists=False, per_frame=True, intrinsics=intrinsics
+  )
+
+  def lenses(meta):
+    # Every frame its own lens: aperture 0.01 x its number in the file.
+    for i, frame in enumerate(meta['frames']):
+      frame['lens'] = {'aperture': 0.01 * i, 'focus_distance': 3.0}
+
+  _edit(out, lenses)
+  full = {
+    name: (ds.camtoworlds[i], ds.intrinsics[i])
+    for ds in (_load(out, 'train'), _load(out, 'test'))
+    for i, name in enumerate(ds.names)
+  }
+  _remove_photos(out, ['train_r_2.png', 'train_r_5.png'])
+  capsys.readouterr()
+  kept = np.array([i for i in range(14) if i not in (2, 5)])
+  test = _load(out, 'test', llffhold=4, skip_missing_images=True)
+  train = _load(out, 'train', llffhold=4, skip_missing_images=True)
+  note = capsys.readouterr().err.strip().splitlines()
+  assert note[0] == (
+    f'{os.path.join(out, "transforms.json")}: skipped 2 of 14 photos, '
+    f'missing from {os.path.join(out, "images")}: train_r_2.png, '
+    'train_r_5.png; using the other 12'
+  )
+  assert len(note) == 2 and note[1] == note[0]
+  # The hold-out runs over the frames left, as if the file had no others.
+  np.testing.assert_array_equal(test.frame_indices, kept[::4])
+  np.testing.assert_array_equal(
+    train.frame_indices, np.setdiff1d(kept, kept[::4])
+  )
+  for ds in (train, test):
+    for i, name in enumerate(ds.names):
+      np.testing.assert_allclose(ds.camtoworlds[i], full[name][0])
+      np.testing.assert_allclose(ds.intrinsics[i], full[name][1])
+    np.testing.assert_allclose(
+      ds.lens_apertures, 0.01 * ds.frame_indices, rtol=1e-6
+    )
+    assert ds.all_camtoworlds.shape == (12, 3, 4)
+  # One photo left: too few to train on.
+  _remove_photos(out, [f'train_r_{i}.png' for i in (0, 1, 3, 4, 6, 7, 8, 9)])
+  _remove_photos(out, ['train_r_10.png', 'train_r_11.png', 'test_r_0.png'])
+  with pytest.raises(
+    datasets.DataError,
+    match=r'13 of 14 photos .* missing .*; the 1 left is too few to train on',
+  ):
+    _load(out, 'train', skip_missing_images=True)
+
+
+def test_missing_photos_are_those_read_at_the_factor(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out, downsample=2)
+  # train_r_0 only at half size, train_r_3 nowhere.
+  _remove_photos(out, ['train_r_0.png', 'train_r_3.png'])
+  _remove_photos(out, ['train_r_3.png'], 'images_2')
+  images = os.path.join(out, 'images')
+  with pytest.raises(
+    datasets.DataError,
+    match=rf'^1 of 14 .* missing from {images}: train_r_3\.png; set',
+  ):
+    _load(out, 'train', factor=2)
+  with pytest.raises(
+    datasets.DataError,
+    match=rf'^2 of 14 .* missing from {images}: train_r_0\.png, '
+    r'train_r_3\.png; set',
+  ):
+    _load(out, 'train')
+  half = _load(out, 'train', factor=2, skip_missing_images=True)
+  assert half.size == 11 and 'train_r_0.png' in half.names
+  # Without "w" / "h" the full-size photo gives the camera's size: it is
+  # read, so it must be there.
+  _edit(out, lambda m: [m.pop(k) for k in ('w', 'h')])
+  with pytest.raises(
+    datasets.DataError, match=r'^2 of 14 .*: train_r_0\.png, train_r_3\.png'
+  ):
+    _load(out, 'train', factor=2)

@@ -5,15 +5,17 @@ colmap.py: a COLMAP sparse model) has a camera per image but, unlike the
 Blender and LLFF layouts, no near/far bounds and no render path of its own:
 this module derives them, the same way for both layouts. It holds
 CaptureDataset (their base), the lookup of shipped downsampled copies
-(factor_path: images_N/), image loading checked against the camera
-(load_capture_image), scene bounds from sparse points or from the cameras
-alone (scene_bounds) and the render path, an orbit or the LLFF spiral
-(capture_render_path). What every layout shares (DataError, image I/O, the
-LLFF hold-out split, rays, Dataset) is in base.py.
+(factor_path: images_N/), the check for photos missing from disk
+(present_photos, Config.skip_missing_images), image loading checked against
+the camera (load_capture_image), scene bounds from sparse points or from the
+cameras alone (scene_bounds) and the render path, an orbit or the LLFF
+spiral (capture_render_path). What every layout shares (DataError, image
+I/O, the LLFF hold-out split, rays, Dataset) is in base.py.
 """
 
 import dataclasses
 import os
+import sys
 from typing import Any
 from typing import Optional
 
@@ -98,6 +100,84 @@ def load_capture_image(
         + (f' (downsampled by {div})' if div > 1 else '')
       )
   return base.downsample(base.to_rgb(img, white_bkgd), todo)
+
+
+# How many of the missing photos a message names.
+NAMED_MISSING = 3
+# Photos a capture needs at least: one to train on and one to test.
+MIN_PHOTOS = 2
+
+
+def _name_missing(paths: list[str]) -> tuple[str, str]:
+  """The folder of missing files and the first NAMED_MISSING in it.
+
+  Args:
+    paths: [M] the missing files (M >= 1).
+
+  Returns:
+    (folder, 'a.jpg, b.jpg, c.jpg, ...'), names relative to the folder.
+  """
+  folder = os.path.commonpath([os.path.dirname(p) for p in paths])
+  names = [os.path.relpath(p, folder) for p in paths[:NAMED_MISSING]]
+  more = ', ...' if len(paths) > NAMED_MISSING else ''
+  return folder, ', '.join(names) + more
+
+
+def present_photos(
+  files: list[list[str]], source: str, skip_missing: bool
+) -> np.ndarray:
+  """The photos of a capture whose files are on disk.
+
+  Args:
+    files: [R] for each photo the capture names, the files the loader reads
+      for it (the photo at Config.factor, images_N/ or images/, from
+      factor_path; also the full-size photo where its size is read from it).
+    source: the file that names the photos (transforms.json, images.bin),
+      for messages.
+    skip_missing: Config.skip_missing_images: leave out the photos with a
+      missing file (saying how many, on stderr) instead of raising.
+
+  Returns:
+    [K] int indices of the photos whose files all exist, ascending.
+
+  Raises:
+    DataError: a photo is missing (unless skip_missing), every photo is
+      missing, or fewer than MIN_PHOTOS are left.
+  """
+  missing = []
+  for photo_files in files:
+    absent = [f for f in photo_files if not os.path.isfile(f)]
+    missing.append(absent[0] if absent else None)
+  present = np.array([i for i, m in enumerate(missing) if m is None], int)
+  absent = [m for m in missing if m is not None]
+  if not absent:
+    return present
+  total = len(files)
+  folder, names = _name_missing(absent)
+  if not present.size:
+    raise base.DataError(
+      f'all {total} photos named by {source} are missing from {folder}: {names}'
+    )
+  summary = (
+    f'{len(absent)} of {total} photos named by {source} are missing from '
+    f'{folder}: {names}'
+  )
+  if not skip_missing:
+    raise base.DataError(
+      f'{summary}; set Config.skip_missing_images = True to train on the '
+      f'other {present.size}'
+    )
+  if present.size < MIN_PHOTOS:
+    raise base.DataError(
+      f'{summary}; the {present.size} left is too few to train on (at least '
+      f'{MIN_PHOTOS}: one to train, one to test)'
+    )
+  print(
+    f'{source}: skipped {len(absent)} of {total} photos, missing from '
+    f'{folder}: {names}; using the other {present.size}',
+    file=sys.stderr,
+  )
+  return present
 
 
 @dataclasses.dataclass

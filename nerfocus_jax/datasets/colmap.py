@@ -23,7 +23,11 @@ for transforms.json (capture.bounds_from_points), else from the cameras.
 
 Every image of the model must be registered and every photo in images/ must
 be in the model: otherwise a DataError names the image (never a silent
-skip).
+skip). Images of the model whose photo is not on disk (the file read at
+Config.factor: images_N/x where it exists, else images/x) are counted and
+named in a DataError; with Config.skip_missing_images they are left out as
+if the model did not hold them (the split is over the others; lens.json may
+still name them).
 """
 
 import os
@@ -211,6 +215,9 @@ def _check_photos_in_model(data_dir: str, model_dir: str, in_model: set[str]):
     in_model: the names of the model's images.
   """
   image_dir = os.path.join(data_dir, 'images')
+  if not os.path.isdir(image_dir):
+    # Only images_N/ shipped: present_photos checked the files read.
+    return
   for name in base.list_images(image_dir):
     if name not in in_model:
       raise base.DataError(
@@ -260,8 +267,8 @@ class Colmap(capture.CaptureDataset):
 
   Attributes (besides Dataset's): intrinsics [N, 4], distortion [N, 5] or
   None, render_intrinsics [4], camera_ids [N] (COLMAP camera of each image),
-  bounds (capture.SceneBounds), model_dir, all_camtoworlds [R, 3, 4] (every
-  image's pose, for spiral_path).
+  bounds (capture.SceneBounds), model_dir, all_camtoworlds [R, 3, 4] (the
+  pose of every image with a photo, for spiral_path).
   """
 
   def _load(self, config: Any):
@@ -272,12 +279,18 @@ class Colmap(capture.CaptureDataset):
     cameras_file = _model_file(self.model_dir, 'cameras')
     images = _registered_images(rec, images_file)
     in_model = {im.name for im in images}
+    factor = max(int(config.factor), 1)
+    present = capture.present_photos(
+      [[self._photo_path(im.name, factor)[0]] for im in images],
+      images_file,
+      config.skip_missing_images,
+    )
+    images = [images[i] for i in present]
     _check_photos_in_model(self.data_dir, self.model_dir, in_model)
     c2ws, intrinsics, distortion, sizes = _image_cameras(
       rec, images, cameras_file
     )
     base.check_poses(c2ws, images_file, [f'image {im.name}' for im in images])
-    factor = max(int(config.factor), 1)
     indices = base.holdout_indices(
       len(images), config.llffhold, self.split, self.model_dir
     )
@@ -299,6 +312,12 @@ class Colmap(capture.CaptureDataset):
         lens_path, in_model, self.names, allow_unknown_focus=config.learn_focus
       )
 
+  def _photo_path(self, name: str, factor: int) -> tuple[str, int]:
+    """The file of a model image read at factor (capture.factor_path)."""
+    return capture.factor_path(
+      self.data_dir, os.path.join('images', name), factor
+    )
+
   def _load_photos(
     self,
     images: list[Any],
@@ -311,7 +330,8 @@ class Colmap(capture.CaptureDataset):
     """The split's photos from images/ (or images_N/), at the loaded size.
 
     Args:
-      images: [R] every pycolmap Image of the model, sorted by name.
+      images: [R] the pycolmap Images loaded (those with a photo on disk),
+        sorted by name.
       sizes: [R] (width, height) of each image's camera at full size.
       indices: [N] int indices of the split's images.
       factor: downsampling factor the images are loaded at (>= 1).
@@ -323,8 +343,7 @@ class Colmap(capture.CaptureDataset):
     """
     loaded, paths = [], []
     for i in indices:
-      rel = os.path.join('images', images[i].name)
-      path, todo = capture.factor_path(self.data_dir, rel, factor)
+      path, todo = self._photo_path(images[i].name, factor)
       where = f'{cameras_file} camera {images[i].camera_id} ({images[i].name})'
       loaded.append(
         capture.load_capture_image(

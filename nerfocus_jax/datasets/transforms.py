@@ -28,6 +28,12 @@ train list or in the val/test lists, and val falls back to test); else every
 Config.llffhold-th frame in file order (0, 8, 16, ...) is test and val, the
 rest train (the LLFF hold-out).
 
+Photos the frames name but that are not on disk (the file read at
+Config.factor: images_N/x where it exists, else the full-size one) are
+counted and named in a DataError; with Config.skip_missing_images their
+frames are left out as if the file did not have them (the splits are over
+the others).
+
 near/far and the scene box (attribute bounds): from the sparse point cloud
 where "ply_file_path" names one (per camera the 0.1st-99.9th percentile of
 the depths of the points it sees; near = 0.9 x the smallest, far = 1.1 x the
@@ -250,9 +256,28 @@ def _read_meta(path: str) -> dict[str, Any]:
 
 
 def _split_indices(
-  meta: dict[str, Any], data_dir: str, path: str, split: str, llffhold: int
+  meta: dict[str, Any],
+  data_dir: str,
+  path: str,
+  split: str,
+  llffhold: int,
+  labels: list[str],
+  num_skipped: int = 0,
 ) -> np.ndarray:
-  """The frames of a split: explicit lists where present, else llffhold."""
+  """The frames of a split: explicit lists where present, else llffhold.
+
+  Args:
+    meta: the file's JSON object, its "frames" those loaded.
+    data_dir: scene folder.
+    path: transforms.json, for messages.
+    split: 'train', 'val' or 'test'.
+    llffhold: Config.llffhold.
+    labels: [R] 'frame i' of each frame (i: in the file), for messages.
+    num_skipped: how many frames present_photos left out, for messages.
+
+  Returns:
+    [N] int indices into meta["frames"].
+  """
   frames = meta['frames']
   if not any(k in meta for k in ('train_filenames', 'test_filenames')):
     return base.holdout_indices(len(frames), llffhold, split, path)
@@ -275,7 +300,7 @@ def _split_indices(
       os.path.splitext(n)[0] for n in listed
     }:
       raise base.DataError(
-        f'{path}: frame {i} ({frames[i]["file_path"]}) is in none of the '
+        f'{path}: {labels[i]} ({frames[i]["file_path"]}) is in none of the '
         'split lists (train_filenames / val_filenames / test_filenames)'
       )
   key = next((k for k in _SPLIT_KEYS[split] if k in lists), None)
@@ -291,7 +316,14 @@ def _split_indices(
     dtype=np.int64,
   )
   if indices.size == 0:
-    raise base.DataError(f'{path}: the {split} split ("{key}") is empty')
+    skipped = (
+      f' once the {num_skipped} missing photos are skipped'
+      if num_skipped
+      else ''
+    )
+    raise base.DataError(
+      f'{path}: the {split} split ("{key}") is empty{skipped}'
+    )
   return indices
 
 
@@ -334,8 +366,8 @@ class Transforms(capture.CaptureDataset):
   None, render_intrinsics [4] (the split's first camera, for new poses),
   masks [N, H, W] float32 in [0, 1] (1 = use the pixel) or None,
   frame_indices [N] (each image's frame in transforms.json), bounds
-  (capture.SceneBounds: near, far, box, rule), all_camtoworlds [R, 3, 4] (every
-  frame's pose, for spiral_path).
+  (capture.SceneBounds: near, far, box, rule), all_camtoworlds [R, 3, 4] (the
+  pose of every frame with a photo, for spiral_path).
   """
 
   def _load(self, config: Any):
@@ -343,24 +375,51 @@ class Transforms(capture.CaptureDataset):
     base.require_dir(self.data_dir, 'scene folder')
     path = os.path.join(self.data_dir, TRANSFORMS_FILE)
     meta = _read_meta(path)
-    frames = meta['frames']
-    labels = [f'frame {i}' for i in range(len(frames))]
+    factor = max(int(config.factor), 1)
+    paths = [
+      resolve_image_path(self.data_dir, str(f['file_path']))
+      for f in meta['frames']
+    ]
+    # Frames whose photo is missing are left out (skip_missing_images) as
+    # if the file did not have them; ids keeps their numbers in the file.
+    ids = capture.present_photos(
+      [
+        self._files_read(f, meta, p, factor)
+        for f, p in zip(meta['frames'], paths, strict=True)
+      ],
+      path,
+      config.skip_missing_images,
+    )
+    num_skipped = len(paths) - ids.size
+    frames = [meta['frames'][i] for i in ids]
+    meta = dict(meta, frames=frames)
+    paths = [paths[i] for i in ids]
+    labels = [f'frame {i}' for i in ids]
     c2ws = np.stack(
       [np.array(f['transform_matrix'], np.float64)[:3, :4] for f in frames]
     )
     base.check_poses(c2ws, path, labels)
-    factor = max(int(config.factor), 1)
-    paths = [
-      resolve_image_path(self.data_dir, str(f['file_path'])) for f in frames
-    ]
     intrinsics, distortion, sizes = _frame_cameras(meta, paths, path, labels)
     indices = _split_indices(
-      meta, self.data_dir, path, self.split, config.llffhold
+      meta,
+      self.data_dir,
+      path,
+      self.split,
+      config.llffhold,
+      labels,
+      num_skipped,
     )
     indices = indices[self._kept(indices.size)]
-    self.frame_indices = indices
+    self.frame_indices = ids[indices]
     self.images, self.masks = self._load_frames(
-      frames, paths, sizes, indices, factor, path, config.white_bkgd
+      frames,
+      paths,
+      sizes,
+      indices,
+      factor,
+      [labels[i] for i in indices],
+      path,
+      config.white_bkgd,
     )
     self.names = [os.path.basename(paths[i]) for i in indices]
     self._set_cameras(c2ws, intrinsics, distortion, indices, factor)
@@ -376,9 +435,37 @@ class Transforms(capture.CaptureDataset):
       self.lens_apertures, self.lens_focus_dists = base.parse_lenses(
         lenses,
         path,
-        [f'frame {i}' for i in indices],
+        [labels[i] for i in indices],
         allow_unknown_focus=config.learn_focus,
       )
+
+  def _files_read(
+    self,
+    frame: dict[str, Any],
+    meta: dict[str, Any],
+    img_path: str,
+    factor: int,
+  ) -> list[str]:
+    """The image files the loader reads for a frame (capture.present_photos).
+
+    Args:
+      frame: the frame's JSON object.
+      meta: the file's JSON object.
+      img_path: the frame's image file at full size (resolve_image_path).
+      factor: downsampling factor the images are loaded at (>= 1).
+
+    Returns:
+      The file read at factor (images_N/ where it has the frame's copy), and
+      the full-size one where the camera's "w" / "h" come from it.
+    """
+    read, _ = capture.factor_path(
+      self.data_dir, os.path.relpath(img_path, self.data_dir), factor
+    )
+    files = [read]
+    no_size = any(_frame_value(frame, meta, k) is None for k in ('w', 'h'))
+    if no_size and read != img_path:
+      files.append(img_path)
+    return files
 
   def _load_frames(
     self,
@@ -387,17 +474,20 @@ class Transforms(capture.CaptureDataset):
     sizes: list[tuple[int, int]],
     indices: np.ndarray,
     factor: int,
+    labels: list[str],
     path: str,
     white_bkgd: bool,
   ) -> tuple[np.ndarray, Optional[np.ndarray]]:
     """The split's images and masks, at the loaded resolution.
 
     Args:
-      frames: [R] the file's frame objects.
+      frames: [R] the frame objects loaded (those with a photo on disk).
       paths: [R] each frame's image file at full size.
       sizes: [R] (width, height) of each frame's camera at full size.
-      indices: [N] int indices of the split's frames.
+      indices: [N] int indices into frames of the split's frames.
       factor: downsampling factor the images are loaded at (>= 1).
+      labels: [N] 'frame i' of the split's frames (i: in the file), for
+        messages.
       path: transforms.json, for messages.
       white_bkgd: composite RGBA images on white (else black).
 
@@ -407,8 +497,8 @@ class Transforms(capture.CaptureDataset):
       frame of the split has a mask.
     """
     images, masks = [], []
-    for i in indices:
-      where = f'{path} frame {i}'
+    for i, label in zip(indices, labels, strict=True):
+      where = f'{path} {label}'
       img_path, todo = capture.factor_path(
         self.data_dir, os.path.relpath(paths[i], self.data_dir), factor
       )
