@@ -273,3 +273,55 @@ def test_missing_photos_at_the_factor(tiny_scene, tmp_path):
     match=r'^1 of 5 .* missing from .*/images: train_r_1\.png; set',
   ):
     _load(out, 'train', factor=2)
+
+
+@pytest.mark.parametrize('factor', [1, 2])
+@pytest.mark.parametrize('stored_turned', [False, True])
+def test_exif_orientation_follows_the_camera(
+  tiny_scene, tmp_path, stored_turned, factor
+):
+  out = str(tmp_path / 'col')
+  export_capture.export_colmap(
+    tiny_scene, out, max_frames=2, size=(20, 14), downsample=2
+  )
+  _rewrite(
+    os.path.join(out, 'sparse', '0', 'images.txt'),
+    lambda ls: [ln.replace('train_r_0.png', 'train_r_0.jpg') for ln in ls],
+  )
+  want = scene_fixtures.gradient_image(20, 14)
+  # COLMAP reads the pixels as stored: its camera (20x14) is theirs. Poses
+  # of photos turned by their tag (6: 90 degrees clockwise) have stored
+  # pixels that are the camera's turned back.
+  for folder, img in (('images', want), ('images_2', want[::2, ::2])):
+    _remove_photos(out, ['train_r_0.png'], folder)
+    scene_fixtures.write_tagged_jpeg(
+      os.path.join(out, folder, 'train_r_0.jpg'),
+      np.rot90(img, 1) if stored_turned else img,
+      6,
+    )
+  ds = _load(out, 'train', factor=factor)
+  i = ds.names.index('train_r_0.jpg')
+  np.testing.assert_allclose(
+    ds.images[i], want[::factor, ::factor] / 255.0, atol=3 / 255
+  )
+
+
+def test_exif_orientation_fitting_no_camera_is_an_error(tiny_scene, tmp_path):
+  out = str(tmp_path / 'col')
+  export_capture.export_colmap(tiny_scene, out, max_frames=2, size=(20, 14))
+  _rewrite(
+    os.path.join(out, 'sparse', '0', 'images.txt'),
+    lambda ls: [ln.replace('train_r_0.png', 'train_r_0.jpg') for ln in ls],
+  )
+  _remove_photos(out, ['train_r_0.png'])
+  scene_fixtures.write_tagged_jpeg(
+    os.path.join(out, 'images', 'train_r_0.jpg'),
+    scene_fixtures.gradient_image(12, 20),
+    8,
+  )
+  with pytest.raises(
+    datasets.DataError,
+    match=r'train_r_0\.jpg: image size 12x20 \(20x12 turned by its EXIF '
+    r'orientation 8\) disagrees with the 20x14 camera of .*cameras\.txt',
+  ):
+    _load(out, 'train')

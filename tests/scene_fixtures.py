@@ -5,11 +5,14 @@ import os
 
 import imageio.v3 as iio
 import numpy as np
+from PIL import Image
 
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
 
 CAMERA_ANGLE_X = 0.69
+# The EXIF tag number of the orientation.
+EXIF_ORIENTATION = 0x0112
 
 
 def _look_at_c2w(position: np.ndarray) -> np.ndarray:
@@ -131,3 +134,21 @@ def load_split(loader, data_dir, split='test', **kwargs):
   return datasets.load_dataset(
     split, plain_config(data_dir, dataset_loader=loader, **kwargs)
   )
+
+
+def gradient_image(width, height):
+  """uint8 [height, width, 3] smooth and without symmetry: red grows to the
+  right, green downwards, blue along the diagonal (JPEG keeps it within a
+  few levels, and any turn or mirror of it differs)."""
+  x, y = np.meshgrid(np.linspace(0, 1, width), np.linspace(0, 1, height))
+  rgb = np.stack([0.1 + 0.8 * x, 0.1 + 0.8 * y, 0.5 + 0.3 * (x - y)], -1)
+  return (rgb * 255).round().astype(np.uint8)
+
+
+def write_tagged_jpeg(path, stored, orientation):
+  """Writes uint8 [H, W, 3] pixels as stored in a JPEG whose EXIF
+  orientation tag says how to turn them for display."""
+  img = Image.fromarray(np.ascontiguousarray(stored))
+  tags = img.getexif()
+  tags[EXIF_ORIENTATION] = orientation
+  img.save(path, 'JPEG', exif=tags, quality=100, subsampling=0)

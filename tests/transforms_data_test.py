@@ -453,3 +453,42 @@ def test_missing_photos_are_those_read_at_the_factor(tiny_scene, tmp_path):
     datasets.DataError, match=r'^2 of 14 .*: train_r_0\.png, train_r_3\.png'
   ):
     _load(out, 'train', factor=2)
+
+
+def _tagged_frame_0(out, stored, orientation):
+  """Replaces frame 0's photo by a JPEG of stored pixels with a tag."""
+  os.remove(os.path.join(out, 'images', 'train_r_0.png'))
+  jpeg = os.path.join(out, 'images', 'train_r_0.jpg')
+  scene_fixtures.write_tagged_jpeg(jpeg, stored, orientation)
+  _edit(out, lambda m: m['frames'][0].update(file_path='images/train_r_0.jpg'))
+
+
+@pytest.mark.parametrize('stored_turned', [False, True])
+def test_exif_orientation_follows_the_camera(
+  tiny_scene, tmp_path, stored_turned
+):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out, max_frames=2, size=(20, 14))
+  want = scene_fixtures.gradient_image(20, 14)
+  # COLMAP's and nerfstudio's convention: the camera (20x14) is the stored
+  # pixels', the tag only says how to show them. Else the poses are those
+  # of the photo turned by its tag (6: 90 degrees clockwise), so the stored
+  # pixels are the camera's turned back.
+  stored = np.rot90(want, 1) if stored_turned else want
+  _tagged_frame_0(out, stored, 6)
+  ds = _load(out, 'train')
+  assert ds.names[0] == 'train_r_0.jpg'
+  np.testing.assert_allclose(ds.images[0], want / 255.0, atol=3 / 255)
+
+
+def test_exif_orientation_fitting_no_camera_is_an_error(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out, max_frames=2, size=(20, 14))
+  _tagged_frame_0(out, scene_fixtures.gradient_image(12, 20), 6)
+  with pytest.raises(
+    datasets.DataError,
+    match=r'train_r_0\.jpg: image size 12x20 \(20x12 turned by its EXIF '
+    r'orientation 6\) disagrees with the 20x14 camera of .*transforms\.json '
+    r'frame 0$',
+  ):
+    _load(out, 'train')

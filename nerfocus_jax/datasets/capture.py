@@ -7,10 +7,12 @@ this module derives them, the same way for both layouts. It holds
 CaptureDataset (their base), the lookup of shipped downsampled copies
 (factor_path: images_N/), the check for photos missing from disk
 (present_photos, Config.skip_missing_images), image loading checked against
-the camera (load_capture_image), scene bounds from sparse points or from the
-cameras alone (scene_bounds) and the render path, an orbit or the LLFF
-spiral (capture_render_path). What every layout shares (DataError, image
-I/O, the LLFF hold-out split, rays, Dataset) is in base.py.
+the camera and turned by the EXIF orientation where the poses were computed
+on the turned photo (load_capture_image, exif.py), scene bounds from
+sparse points or from the cameras alone (scene_bounds) and the render path,
+an orbit or the LLFF spiral (capture_render_path). What every layout
+shares (DataError, image I/O, the LLFF hold-out split, rays, Dataset) is in
+base.py.
 """
 
 import dataclasses
@@ -23,6 +25,7 @@ import numpy as np
 
 from nerfocus_jax import camera_utils
 from nerfocus_jax.datasets import base
+from nerfocus_jax.datasets import exif
 
 # Percentiles of the sparse points' depths that bound each camera's view
 # (LLFF's imgs2poses uses the same 0.1 / 99.9), and the margins applied.
@@ -60,6 +63,64 @@ def factor_path(data_dir: str, rel_path: str, factor: int) -> tuple[str, int]:
   return path, factor
 
 
+def _fits(
+  size: tuple[int, int], expected_size: tuple[int, int], div: int
+) -> bool:
+  """Whether an image (width, height) fits a camera's, downsampled by div.
+
+  A shipped images_N/ copy has the full size divided by N, rounded either
+  way (ffmpeg and COLMAP's image_undistorter round differently).
+  """
+  return all(
+    got in (want // div, -(-want // div))
+    for got, want in zip(size, expected_size, strict=True)
+  )
+
+
+def _orient_to_camera(
+  img: np.ndarray,
+  path: str,
+  expected_size: tuple[int, int],
+  div: int,
+  where: str,
+) -> np.ndarray:
+  """A photo's pixels as stored, or turned by its EXIF orientation.
+
+  Args:
+    img: [H, W, C] the pixels as stored.
+    path: the image file, for its tag and for messages.
+    expected_size: (width, height) of the camera at full size.
+    div: how much smaller than full size the file is (an images_N/ copy).
+    where: the capture file and frame, for messages.
+
+  Returns:
+    img where it fits the camera, else img turned where that fits.
+
+  Raises:
+    DataError: neither fits.
+  """
+  if _fits((img.shape[1], img.shape[0]), expected_size, div):
+    return img
+  orientation = exif.read_orientation(path)
+  turned = exif.apply_orientation(img, orientation)
+  if orientation != 1 and _fits(
+    (turned.shape[1], turned.shape[0]), expected_size, div
+  ):
+    return turned
+  as_turned = ''
+  if turned.shape[:2] != img.shape[:2]:
+    as_turned = (
+      f' ({turned.shape[1]}x{turned.shape[0]} turned by its EXIF '
+      f'orientation {orientation})'
+    )
+  width, height = expected_size
+  raise base.DataError(
+    f'{path}: image size {img.shape[1]}x{img.shape[0]}{as_turned} disagrees '
+    f'with the {width}x{height} camera of {where}'
+    + (f' (downsampled by {div})' if div > 1 else '')
+  )
+
+
 def load_capture_image(
   path: str,
   todo: int,
@@ -69,6 +130,12 @@ def load_capture_image(
   white_bkgd: bool,
 ) -> np.ndarray:
   """Loads one capture image, checks its size and downsamples it.
+
+  The pixels are read as stored (COLMAP's and nerfstudio's convention,
+  exif.py), unless the stored array does not fit the camera and the array
+  turned by the photo's EXIF orientation does: then its poses were computed
+  on the turned photo, and it is turned. A photo whose turn keeps its size
+  (180 degrees, a mirror, 90 degrees of a square photo) is read as stored.
 
   Args:
     path: image file (from factor_path).
@@ -83,22 +150,13 @@ def load_capture_image(
     [H, W, 3] float32 image at the loaded resolution.
 
   Raises:
-    DataError: unreadable, or its size disagrees with expected_size.
+    DataError: unreadable, or its size disagrees with expected_size as
+      stored and as turned by its EXIF orientation.
   """
   img = base.load_image(path)
   if expected_size is not None:
-    width, height = expected_size
-    # A shipped images_N/ copy has the full size divided by N, rounded
-    # either way (ffmpeg and COLMAP's image_undistorter round differently).
     div = max(factor, 1) // todo
-    ok_w = img.shape[1] in (width // div, -(-width // div))
-    ok_h = img.shape[0] in (height // div, -(-height // div))
-    if not (ok_w and ok_h):
-      raise base.DataError(
-        f'{path}: image size {img.shape[1]}x{img.shape[0]} disagrees with '
-        f'the {width}x{height} camera of {where}'
-        + (f' (downsampled by {div})' if div > 1 else '')
-      )
+    img = _orient_to_camera(img, path, expected_size, div, where)
   return base.downsample(base.to_rgb(img, white_bkgd), todo)
 
 

@@ -27,7 +27,8 @@ skip). Images of the model whose photo is not on disk (the file read at
 Config.factor: images_N/x where it exists, else images/x) are counted and
 named in a DataError; with Config.skip_missing_images they are left out as
 if the model did not hold them (the split is over the others; lens.json may
-still name them).
+still name them). Photos are read as stored, unless turning one by its EXIF
+orientation makes it fit its camera (capture.load_capture_image).
 """
 
 import os

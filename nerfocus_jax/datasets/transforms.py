@@ -32,7 +32,8 @@ Photos the frames name but that are not on disk (the file read at
 Config.factor: images_N/x where it exists, else the full-size one) are
 counted and named in a DataError; with Config.skip_missing_images their
 frames are left out as if the file did not have them (the splits are over
-the others).
+the others). Photos are read as stored, unless turning one by its EXIF
+orientation makes it fit its "w" / "h" (capture.load_capture_image).
 
 near/far and the scene box (attribute bounds): from the sparse point cloud
 where "ply_file_path" names one (per camera the 0.1st-99.9th percentile of
