@@ -14,6 +14,7 @@ MODULE_ORDER = (
   'configs',
   'stepfun',
   'lens',
+  'lens_units',
   'coord',
   'cones',
   'render',
