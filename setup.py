@@ -15,7 +15,7 @@ setuptools.setup(
     'orbax-checkpoint>=0.6.0',
     'numpy>=1.24',
     'imageio>=2.30',
-    # The EXIF orientation of photos (nerfocus_jax/datasets/exif.py).
+    # EXIF orientation and focal length of photos (datasets/exif.py).
     'pillow>=9.0',
     'imageio-ffmpeg>=0.4.9',
     'gin-config>=0.5.0',

@@ -13,6 +13,7 @@ import sys
 
 import imageio.v3 as iio
 import numpy as np
+import PIL.Image
 import pytest
 
 from nerfocus_jax import configs
@@ -175,6 +176,28 @@ def test_masks_points_and_lens(tiny_scene, tmp_path):
   np.testing.assert_allclose(ds.lens_apertures[:2], [0.1, 0.0])
   np.testing.assert_allclose(ds.rays.aperture[0], 0.1)
   np.testing.assert_allclose(ds.rays.focus_dist[0], 3.5)
+
+
+def test_exif_focal_length_of_the_split_s_first_photo(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+  export_capture.export_transforms(tiny_scene, out, split_lists=False)
+  assert _load(out).exif_focal_length_mm is None  # PNGs without EXIF.
+  path = os.path.join(out, 'transforms.json')
+  with open(path) as f:
+    meta = json.load(f)
+  for i, frame in enumerate(meta['frames']):
+    png = os.path.join(out, frame['file_path'])
+    exif = PIL.Image.Exif()
+    # The Exif sub-IFD's FocalLength, as cameras write it.
+    exif.get_ifd(0x8769)[0x920A] = 35.0 + i
+    PIL.Image.open(png).convert('RGB').save(png[:-4] + '.jpg', exif=exif)
+    os.remove(png)
+    frame['file_path'] = frame['file_path'][:-4] + '.jpg'
+  with open(path, 'w') as f:
+    json.dump(meta, f)
+  for split in ('train', 'test'):
+    ds = _load(out, split)
+    assert ds.exif_focal_length_mm == 35.0 + ds.frame_indices[0]
 
 
 def test_factor_reads_images_n(tiny_scene, tmp_path):

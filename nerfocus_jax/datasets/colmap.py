@@ -300,6 +300,9 @@ class Colmap(capture.CaptureDataset):
       images, sizes, indices, factor, cameras_file, config.white_bkgd
     )
     self.names = [images[i].name for i in indices]
+    self.exif_focal_length_mm = base.exif_focal_length_mm(
+      os.path.join(self.data_dir, 'images', self.names[0])
+    )
     self.camera_ids = np.array([images[i].camera_id for i in indices])
     self._set_cameras(c2ws, intrinsics, distortion, indices, factor)
     points = np.array([p.xyz for p in rec.points3D.values()], np.float64)

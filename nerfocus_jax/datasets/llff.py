@@ -146,6 +146,9 @@ class LLFF(base.Dataset):
     indices = indices[self._kept(indices.size)]
     self.poses_bounds_indices = indices
     self.names = [names[i] for i in indices]
+    self.exif_focal_length_mm = base.exif_focal_length_mm(
+      os.path.join(folder, self.names[0])
+    )
     _, self.images = _load_llff_images(
       self.data_dir, 'images', int(config.factor), self.names
     )

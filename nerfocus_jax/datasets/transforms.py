@@ -423,6 +423,7 @@ class Transforms(capture.CaptureDataset):
       config.white_bkgd,
     )
     self.names = [os.path.basename(paths[i]) for i in indices]
+    self.exif_focal_length_mm = base.exif_focal_length_mm(paths[indices[0]])
     self._set_cameras(c2ws, intrinsics, distortion, indices, factor)
     # Bounds from the sparse points, else the cameras (module docstring).
     ply = meta.get('ply_file_path')
