@@ -3,11 +3,16 @@
   python render.py --gin_configs=... --data_dir=DIR --train_dir=DIR \
     --mode=focus_sweep|aperture_sweep|path [--pose_index=0 | --all_poses]
 
-Lens values on the command line and in keyframe files are metric, in the
-units of the scene's files (docs/conventions.md). The aperture is a
-diameter (--aperture) or an f-number with a focal length (--fstop,
---focal_length). Writes TRAIN_DIR/render/<name>.mp4, the PNG frames in
-TRAIN_DIR/render/<name>/ and the per-frame lens in <name>/lens.json.
+Lens values on the command line and in keyframe files are in the units of
+the scene's files (docs/conventions.md): the aperture is a diameter
+(--aperture) or an f-number with a focal length (--fstop --focal_length,
+A = f / N). Given the scene's scale (--units_per_metre), they may instead
+be photographic: --fstop alone is an f-number of a thin lens of
+--focal_length_mm (default: the photos' EXIF, else the field of view at a
+36 mm sensor width; nerfocus_jax/lens_units.py), and --focus_distance_m,
+--focus_min_m, --focus_max_m are in metres. Writes
+TRAIN_DIR/render/<name>.mp4, the PNG frames in TRAIN_DIR/render/<name>/ and
+the per-frame lens in <name>/lens.json.
 """
 
 import os
@@ -28,12 +33,14 @@ from nerfocus_jax import configs
 from nerfocus_jax import datasets
 from nerfocus_jax import image
 from nerfocus_jax import lens
+from nerfocus_jax import lens_units
 from nerfocus_jax import parallel
 from nerfocus_jax import renderer
 from nerfocus_jax import utils
 
 configs.define_common_flags()
 cli.define_distributed_flags()
+cli.define_lens_unit_flags()
 flags.DEFINE_enum(
   'mode',
   'focus_sweep',
@@ -44,15 +51,23 @@ flags.DEFINE_integer('pose_index', 0, 'Test-split pose to render at.')
 flags.DEFINE_bool('all_poses', False, 'Render every test pose (sweeps).')
 flags.DEFINE_integer('num_frames', 60, 'Frames per video.')
 flags.DEFINE_float('aperture', None, 'Aperture diameter, scene file units.')
-flags.DEFINE_float('fstop', None, 'f-number (with --focal_length).')
+flags.DEFINE_float(
+  'fstop',
+  None,
+  'f-number: with --focal_length A = f / N; alone, a thin lens of '
+  '--focal_length_mm (needs --units_per_metre).',
+)
 flags.DEFINE_float('focal_length', None, 'Lens focal length, scene units.')
 flags.DEFINE_float('aperture_max', None, 'aperture_sweep: largest aperture.')
 flags.DEFINE_float('focus_distance', None, 'Fixed focus distance.')
+flags.DEFINE_float('focus_distance_m', None, 'Fixed focus distance, metres.')
 flags.DEFINE_string(
   'focus_pixel', None, 'x,y: focus at the depth seen at this pixel.'
 )
 flags.DEFINE_float('focus_min', None, 'Sweep start (default: scene depth).')
 flags.DEFINE_float('focus_max', None, 'Sweep end (default: scene depth).')
+flags.DEFINE_float('focus_min_m', None, 'Sweep start, metres.')
+flags.DEFINE_float('focus_max_m', None, 'Sweep end, metres.')
 flags.DEFINE_string(
   'keyframes', None, 'JSON file of keyframes (poses and lens) for path mode.'
 )
@@ -138,30 +153,60 @@ def parse_focus_pixel(text, width, height):
   return x, y
 
 
-def choose_aperture(depth_lo, depth_hi, focal_px):
-  """The aperture from the flags, else one with a visible, bounded blur.
+def distance_flag(name, photo):
+  """A distance flag in scene units: --NAME, or --NAME_m in metres, or None."""
+  value, metres = getattr(FLAGS, name), getattr(FLAGS, f'{name}_m')
+  if metres is None:
+    return value
+  if value is not None:
+    raise ValueError(
+      f'give --{name} (scene units) or --{name}_m (metres), not both'
+    )
+  if metres <= 0:
+    raise ValueError(f'--{name}_m must be > 0, got {metres}')
+  return float(photo.metres_to_units(metres, f'--{name}_m'))
 
-  The default makes the circle of confusion of depth_hi, when focused at
-  depth_lo, DEFAULT_MAX_COC_PX pixels wide.
+
+def choose_apertures(focus_dists, depth_lo, depth_hi, focal_px, photo):
+  """Each frame's aperture from the flags, else one with a bounded blur.
+
+  A photographic f-number (--fstop without --focal_length) gives the thin
+  lens's aperture at each frame's focus distance (lens_units). The default
+  makes the circle of confusion of depth_hi, when focused at depth_lo,
+  DEFAULT_MAX_COC_PX pixels wide.
+
+  Args:
+    focus_dists: [n] the frames' focus distances, scene units.
+    depth_lo: near end of the depth range, scene units.
+    depth_hi: far end of the depth range, scene units.
+    focal_px: focal length of the render camera, pixels.
+    photo: the lens_units.PhotoLens of the flags.
+
+  Returns:
+    [n] aperture diameters, scene units.
   """
+  n = len(focus_dists)
   if FLAGS.aperture is not None:
-    return FLAGS.aperture
+    return np.full(n, FLAGS.aperture)
   if FLAGS.fstop is not None:
-    if FLAGS.focal_length is None:
-      raise ValueError('--fstop needs --focal_length (scene units)')
-    return lens.fstop_to_aperture(FLAGS.fstop, FLAGS.focal_length)
+    if FLAGS.focal_length is not None:
+      return np.full(n, lens.fstop_to_aperture(FLAGS.fstop, FLAGS.focal_length))
+    return photo.aperture(
+      FLAGS.fstop, np.asarray(focus_dists), '--fstop without --focal_length'
+    )
   spread = max(depth_hi - depth_lo, 1e-6)
-  return DEFAULT_MAX_COC_PX * depth_lo * depth_hi / (focal_px * spread)
+  return np.full(
+    n, DEFAULT_MAX_COC_PX * depth_lo * depth_hi / (focal_px * spread)
+  )
 
 
-def choose_focus(renderer, c2w, depth_range):
+def choose_focus(renderer, c2w, depth_range, photo):
   """The fixed focus distance: flag, focus pixel, or the middle depth."""
-  if FLAGS.focus_distance is not None:
-    if FLAGS.focus_distance <= 0:
-      raise ValueError(
-        f'--focus_distance must be > 0, got {FLAGS.focus_distance}'
-      )
-    return FLAGS.focus_distance
+  focus = distance_flag('focus_distance', photo)
+  if focus is not None:
+    if focus <= 0:
+      raise ValueError(f'--focus_distance must be > 0, got {focus}')
+    return focus
   if FLAGS.focus_pixel is not None:
     x, y = parse_focus_pixel(
       FLAGS.focus_pixel, renderer.test.width, renderer.test.height
@@ -175,11 +220,81 @@ def choose_focus(renderer, c2w, depth_range):
   return 0.5 * (depth_range[0] + depth_range[1])
 
 
-def load_keyframes(path, test):
+def focus_range(renderer, c2w, photo):
+  """The sweep's focus range: flags (scene units or metres), else depth."""
+  lo, hi = renderer.depth_range(c2w)
+  lo_flag = distance_flag('focus_min', photo)
+  hi_flag = distance_flag('focus_max', photo)
+  return (
+    lo if lo_flag is None else lo_flag,
+    hi if hi_flag is None else hi_flag,
+  )
+
+
+def keyframe_lens(frame, where, photo):
+  """A keyframe's (aperture, focus distance) in scene units.
+
+  The aperture is "aperture" (scene units) or "fstop" (a thin lens of the
+  keyframe's "focal_length_mm", else photo's); the focus distance is
+  "focus_distance" (scene units) or "focus_distance_m" (metres).
+
+  Args:
+    frame: one keyframe dict.
+    where: 'FILE: keyframe i', for messages.
+    photo: a lens_units.PhotoLens, or None (photographic keys then fail).
+
+  Returns:
+    (aperture >= 0, focus distance > 0), scene units.
+  """
+  for scene_key, photo_key in (
+    ('aperture', 'fstop'),
+    ('focus_distance', 'focus_distance_m'),
+  ):
+    if scene_key in frame and photo_key in frame:
+      raise ValueError(
+        f'{where}: give "{scene_key}" or "{photo_key}", not both'
+      )
+    if scene_key not in frame and photo_key not in frame:
+      raise ValueError(f'{where}: missing "{scene_key}" (or "{photo_key}")')
+  if photo is None:
+    for key in ('fstop', 'focus_distance_m'):
+      if key in frame:
+        raise lens_units.missing_scale_error(f'{where}: "{key}"')
+  if 'focus_distance_m' in frame:
+    metres = float(frame['focus_distance_m'])
+    focus = float(photo.metres_to_units(metres, f'{where}: "focus_distance_m"'))
+  else:
+    focus = float(frame['focus_distance'])
+  if not focus > 0:
+    raise ValueError(f'{where}: needs aperture >= 0 and focus_distance > 0')
+  if 'fstop' not in frame:
+    aperture = float(frame['aperture'])
+    if aperture < 0:
+      raise ValueError(f'{where}: needs aperture >= 0 and focus_distance > 0')
+    return aperture, focus
+  focal_mm = frame.get('focal_length_mm')
+  try:
+    aperture = photo.aperture(
+      float(frame['fstop']),
+      focus,
+      f'{where}: "fstop"',
+      None if focal_mm is None else float(focal_mm),
+    )
+  except ValueError as e:
+    message = str(e)
+    raise ValueError(
+      message if message.startswith(where) else f'{where}: {message}'
+    ) from None
+  return float(aperture), focus
+
+
+def load_keyframes(path, test, photo=None):
   """Reads a keyframe file: poses (matrix or test index) and lens values.
 
   Format: {"keyframes": [{"transform_matrix": 4x4 | "test_index": i,
-  "aperture": A, "focus_distance": l, "time": optional}, ...]}.
+  "aperture": A | "fstop": N, "focus_distance": l | "focus_distance_m": s,
+  "focal_length_mm": optional, "time": optional}, ...]}; keyframe_lens
+  converts photographic values with photo.
 
   Returns:
     [K, 3, 4] scene-frame poses, [K] apertures, [K] focus distances, times.
@@ -203,14 +318,10 @@ def load_keyframes(path, test):
       pose = test.camtoworlds[index]
     else:
       raise ValueError(f'{where}: needs "transform_matrix" or "test_index"')
-    for key in ('aperture', 'focus_distance'):
-      if key not in frame:
-        raise ValueError(f'{where}: missing "{key}"')
-    if frame['aperture'] < 0 or frame['focus_distance'] <= 0:
-      raise ValueError(f'{where}: needs aperture >= 0 and focus_distance > 0')
+    aperture, focus_dist = keyframe_lens(frame, where, photo)
     poses.append(pose)
-    apertures.append(float(frame['aperture']))
-    focus.append(float(frame['focus_distance']))
+    apertures.append(aperture)
+    focus.append(focus_dist)
     times.append(float(frame.get('time', i)))
   return np.stack(poses), np.array(apertures), np.array(focus), np.array(times)
 
@@ -239,7 +350,54 @@ def write_video(frames, path, fps, quality):
       writer.append_data(frame)
 
 
-def render_sequence(renderer, name, poses, apertures, focus_dists):
+def lens_schedule(apertures, focus_dists, photo):
+  """lens.json: each frame's lens, also photographic where the scale is known.
+
+  Args:
+    apertures: [n] aperture diameters, scene units.
+    focus_dists: [n] focus distances, scene units.
+    photo: the lens_units.PhotoLens of the flags.
+
+  Returns:
+    A list of {"frame", "aperture", "focus_distance"} dicts, with
+    "focus_distance_m", "fstop" (the thin lens's, None for a pinhole) and
+    "focal_length_mm" where photo has a scale.
+  """
+  schedule = [
+    {'frame': i, 'aperture': float(a), 'focus_distance': float(f)}
+    for i, (a, f) in enumerate(zip(apertures, focus_dists, strict=True))
+  ]
+  if not photo.has_scale:
+    return schedule
+  metres = photo.units_to_metres(focus_dists)
+  fstops = photo.fstop(apertures, focus_dists)
+  for entry, m, fstop in zip(schedule, metres, fstops, strict=True):
+    entry['focus_distance_m'] = float(m)
+    entry['fstop'] = float(fstop) if np.isfinite(fstop) else None
+    entry['focal_length_mm'] = photo.focal_length_mm
+  return schedule
+
+
+def check_lens_flags(photo):
+  """Fails before the model loads on contradictory or unscaled lens flags."""
+  if FLAGS.focal_length is not None and FLAGS.focal_length_mm is not None:
+    raise ValueError(
+      'give --focal_length (scene units) or --focal_length_mm, not both'
+    )
+  if FLAGS.fstop is not None and FLAGS.focal_length is None:
+    photo.scale('--fstop without --focal_length')
+  for name in ('focus_distance', 'focus_min', 'focus_max'):
+    distance_flag(name, photo)
+  if photo.has_scale:
+    print(
+      f'photographic lens: {photo.focal_length_mm:.4g} mm (from '
+      f'{photo.focal_length_source}), {photo.units_per_metre:g} scene units '
+      'per metre',
+      file=sys.stderr,
+    )
+
+
+def render_sequence(renderer, name, poses, apertures, focus_dists, photo):
   """Renders and writes one video with its frames and lens schedule."""
   out_dir = os.path.join(renderer.config.train_dir, 'render', name)
   # Every process renders every frame (the rays are split over all
@@ -255,10 +413,7 @@ def render_sequence(renderer, name, poses, apertures, focus_dists):
     frames.append(frame)
   if not writes:
     return
-  schedule = [
-    {'frame': i, 'aperture': float(a), 'focus_distance': float(f)}
-    for i, (a, f) in enumerate(zip(apertures, focus_dists, strict=True))
-  ]
+  schedule = lens_schedule(apertures, focus_dists, photo)
   utils.save_json(os.path.join(out_dir, 'lens.json'), schedule)
   video = os.path.join(renderer.config.train_dir, 'render', f'{name}.mp4')
   write_video(frames, video, FLAGS.fps, FLAGS.quality)
@@ -279,6 +434,8 @@ def main(argv):
     parse_focus_pixel(FLAGS.focus_pixel, test.width, test.height)
   if FLAGS.aperture is not None and FLAGS.aperture < 0:
     raise ValueError(f'--aperture must be >= 0, got {FLAGS.aperture}')
+  photo = cli.photo_lens(FLAGS, test)
+  check_lens_flags(photo)
   mesh = parallel.make_mesh()
   model, params, _ = cli.load_trained_model(config, test, mesh)
   renderer = Renderer(config, test, model, params, mesh)
@@ -286,22 +443,21 @@ def main(argv):
 
   if FLAGS.mode == 'path':
     if FLAGS.keyframes:
-      poses, apertures, focus, times = load_keyframes(FLAGS.keyframes, test)
+      poses, apertures, focus, times = load_keyframes(
+        FLAGS.keyframes, test, photo
+      )
       path = camera_utils.interpolate_poses(poses, times, n)
       frame_times = np.linspace(times[0], times[-1], n)
       apertures = np.interp(frame_times, times, apertures)
       focus_dists = np.interp(frame_times, times, focus)
     else:
       path = default_path(test, n)
-      lo, hi = renderer.depth_range(test.camtoworlds[0])
-      lo = FLAGS.focus_min if FLAGS.focus_min is not None else lo
-      hi = FLAGS.focus_max if FLAGS.focus_max is not None else hi
-      aperture = choose_aperture(lo, hi, test.focal)
+      lo, hi = focus_range(renderer, test.camtoworlds[0], photo)
       # A focus pull: near to far and back over the path.
       pull = 0.5 - 0.5 * np.cos(np.linspace(0, 2 * np.pi, n))
       focus_dists = lo + (hi - lo) * pull
-      apertures = np.full(n, aperture)
-    render_sequence(renderer, 'path', path, apertures, focus_dists)
+      apertures = choose_apertures(focus_dists, lo, hi, test.focal, photo)
+    render_sequence(renderer, 'path', path, apertures, focus_dists, photo)
     return
 
   if not FLAGS.all_poses and not 0 <= FLAGS.pose_index < test.size:
@@ -312,27 +468,29 @@ def main(argv):
   indices = range(test.size) if FLAGS.all_poses else [FLAGS.pose_index]
   for index in indices:
     c2w = test.camtoworlds[index]
-    lo, hi = renderer.depth_range(c2w)
-    lo = FLAGS.focus_min if FLAGS.focus_min is not None else lo
-    hi = FLAGS.focus_max if FLAGS.focus_max is not None else hi
+    lo, hi = focus_range(renderer, c2w, photo)
     if not 0 < lo <= hi:
       raise ValueError(f'need 0 < focus_min <= focus_max, got {lo}, {hi}')
     poses = np.repeat(c2w[None], n, 0)
     if FLAGS.mode == 'focus_sweep':
-      aperture = choose_aperture(lo, hi, test.focal)
       focus_dists = np.linspace(lo, hi, n)
-      apertures = np.full(n, aperture)
+      apertures = choose_apertures(focus_dists, lo, hi, test.focal, photo)
     else:
-      focus = choose_focus(renderer, c2w, (lo, hi))
+      focus = choose_focus(renderer, c2w, (lo, hi), photo)
       top = FLAGS.aperture_max
       if top is None:
-        top = 2 * choose_aperture(lo, hi, test.focal)
+        top = 2 * choose_apertures([focus], lo, hi, test.focal, photo)[0]
       if top < 0:
         raise ValueError(f'--aperture_max must be >= 0, got {top}')
       apertures = np.linspace(0.0, top, n)
       focus_dists = np.full(n, focus)
     render_sequence(
-      renderer, f'{FLAGS.mode}_{index:03d}', poses, apertures, focus_dists
+      renderer,
+      f'{FLAGS.mode}_{index:03d}',
+      poses,
+      apertures,
+      focus_dists,
+      photo,
     )
 
 

@@ -1,7 +1,8 @@
 """Shared plumbing of the command-line tools.
 
 Setup (flags to a Config, the CPU device split, the scene-sized grid, a
-trained model restored), one-line errors and the train dir's lock.
+trained model restored, the lens in photographic units), one-line errors
+and the train dir's lock.
 """
 
 from collections.abc import Callable
@@ -26,6 +27,7 @@ from nerfocus_jax import configs
 from nerfocus_jax import datasets
 from nerfocus_jax import grid_sizing
 from nerfocus_jax import learned_focus
+from nerfocus_jax import lens_units
 from nerfocus_jax import models
 from nerfocus_jax import parallel
 from nerfocus_jax import train_utils
@@ -77,6 +79,63 @@ def define_distributed_flags():
   )
   flags.DEFINE_integer('num_processes', None, 'Number of processes (hosts).')
   flags.DEFINE_integer('process_id', None, 'This process, 0..N-1.')
+
+
+def define_lens_unit_flags():
+  """Flags for lens settings in photographic units (lens_units.PhotoLens)."""
+  flags.DEFINE_float(
+    'units_per_metre',
+    None,
+    "Scene units (of the scene's files) per metre, e.g. 1 for a scene in "
+    'metres: lets lens settings be f-numbers, mm and metres.',
+  )
+  flags.DEFINE_float(
+    'focal_length_mm',
+    None,
+    "Lens focal length for f-numbers, mm (default: the photos' EXIF "
+    'FocalLength, else the field of view at --sensor_width_mm).',
+  )
+  flags.DEFINE_float(
+    'sensor_width_mm',
+    lens_units.FULL_FRAME_WIDTH_MM,
+    'Sensor width, mm, for the default focal length from the field of view '
+    '(36: full-frame equivalent).',
+  )
+
+
+def photo_lens(flag_values, dataset: Any) -> lens_units.PhotoLens:
+  """The photographic lens of the flags (define_lens_unit_flags).
+
+  The focal length is --focal_length_mm, else the EXIF FocalLength of the
+  dataset's photos, else the render camera's field of view at
+  --sensor_width_mm.
+
+  Args:
+    flag_values: absl FLAGS with the lens unit flags.
+    dataset: the loaded split new views are rendered from (focal, width,
+      exif_focal_length_mm).
+
+  Returns:
+    A PhotoLens; its units_per_metre is None without --units_per_metre.
+  """
+  sensor_mm = flag_values.sensor_width_mm
+  if sensor_mm is None or not sensor_mm > 0:
+    raise ValueError(f'--sensor_width_mm must be > 0, got {sensor_mm}')
+  exif_mm = getattr(dataset, 'exif_focal_length_mm', None)
+  if flag_values.focal_length_mm is not None:
+    focal_mm, source = flag_values.focal_length_mm, '--focal_length_mm'
+  elif exif_mm is not None:
+    focal_mm, source = exif_mm, "the photos' EXIF FocalLength"
+  else:
+    focal_mm = lens_units.focal_length_mm_from_fov(
+      dataset.focal, dataset.width, sensor_mm
+    )
+    source = f'the field of view at a {sensor_mm:g} mm sensor width'
+  return lens_units.PhotoLens(
+    focal_length_mm=float(focal_mm),
+    focal_length_source=source,
+    units_per_metre=flag_values.units_per_metre,
+  )
 
 
 def maybe_initialize_distributed(flag_values):

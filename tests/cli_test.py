@@ -215,6 +215,44 @@ def test_render_keyframes(trained, tmp_path):
   )
 
 
+def test_render_photographic_lens(trained):
+  scene, straight, _ = trained
+  proc = run_tool(
+    'render.py',
+    *common(scene, straight),
+    '--mode=focus_sweep',
+    '--num_frames=3',
+    '--fstop=2',
+    '--units_per_metre=0.5',
+    '--focus_min_m=6',
+    '--focus_max_m=10',
+  )
+  with open(os.path.join(scene, 'transforms_test.json')) as f:
+    angle_x = json.load(f)['camera_angle_x']
+  # The default focal length: the field of view at a 36 mm sensor width.
+  focal_mm = 36.0 * 0.5 / np.tan(0.5 * angle_x)
+  assert f'photographic lens: {focal_mm:.4g} mm' in proc.stderr
+  schedule = json.load(
+    open(os.path.join(straight, 'render', 'focus_sweep_000', 'lens.json'))
+  )
+  focus = np.array([s['focus_distance'] for s in schedule])
+  np.testing.assert_allclose(focus, [3.0, 4.0, 5.0], rtol=1e-6)
+  np.testing.assert_allclose(
+    [s['focus_distance_m'] for s in schedule], [6.0, 8.0, 10.0], rtol=1e-6
+  )
+  np.testing.assert_allclose([s['fstop'] for s in schedule], 2.0, rtol=1e-6)
+  np.testing.assert_allclose(
+    [s['focal_length_mm'] for s in schedule], focal_mm, rtol=1e-6
+  )
+  # The thin lens's aperture, f / N * s / (s - f), in scene units.
+  focal = focal_mm / 1000 * 0.5
+  np.testing.assert_allclose(
+    [s['aperture'] for s in schedule],
+    focal / 2 * focus / (focus - focal),
+    rtol=1e-6,
+  )
+
+
 @pytest.mark.parametrize(
   'tool, extra, message',
   [
@@ -227,6 +265,17 @@ def test_render_keyframes(trained, tmp_path):
     ),
     ('render.py', ['--focus_pixel=99,3'], 'outside'),
     ('render.py', ['--aperture=-1'], '--aperture'),
+    (
+      'render.py',
+      ['--fstop=2'],
+      '--fstop without --focal_length is in photographic units and needs '
+      "the scene's scale: give --units_per_metre",
+    ),
+    (
+      'render.py',
+      ['--focus_min=1', '--focus_min_m=1', '--units_per_metre=1'],
+      'give --focus_min (scene units) or --focus_min_m (metres), not both',
+    ),
     ('eval.py', ['--train_dir=/tmp/nerfocus_no_such_run'], 'no checkpoint'),
     (
       'train.py',

@@ -3,6 +3,7 @@
 import functools
 import importlib.util
 import io
+import json
 import os
 import shutil
 import signal
@@ -22,6 +23,7 @@ from nerfocus_jax import camera_utils
 from nerfocus_jax import cli
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
+from nerfocus_jax import lens_units
 from nerfocus_jax import parallel
 from nerfocus_jax import viewer
 from nerfocus_jax import viewer_app
@@ -190,6 +192,53 @@ def test_keyframes_read_by_render_py(tmp_path):
   (tmp_path / 'bad.json').write_text('[1, 2]')
   with pytest.raises(ValueError, match='not a keyframe file'):
     viewer.append_keyframe(str(tmp_path / 'bad.json'), entry)
+
+
+def test_keyframes_in_photographic_units(tmp_path):
+  path = tmp_path / 'keys.json'
+  c2w = np.eye(4).tolist()
+  path.write_text(
+    json.dumps(
+      {
+        'keyframes': [
+          {'transform_matrix': c2w, 'fstop': 2.0, 'focus_distance_m': 1.0},
+          {
+            'transform_matrix': c2w,
+            'fstop': 4.0,
+            'focal_length_mm': 100.0,
+            'focus_distance': 3.0,
+          },
+          {'transform_matrix': c2w, 'aperture': 0.1, 'focus_distance_m': 2},
+        ]
+      }
+    )
+  )
+  render_tool = load_render_tool()
+  with pytest.raises(ValueError, match='keyframe 0: "fstop" is in photo'):
+    render_tool.load_keyframes(str(path), None, None)
+  photo = lens_units.PhotoLens(50.0, 'test', units_per_metre=2.0)
+  _, apertures, focus, _ = render_tool.load_keyframes(str(path), None, photo)
+  np.testing.assert_allclose(focus, [2.0, 3.0, 4.0])
+  # A = f / N * s / (s - f), f in scene units (0.1 and 0.2 here).
+  np.testing.assert_allclose(
+    apertures, [0.05 * 2.0 / 1.9, 0.05 * 3.0 / 2.8, 0.1], rtol=1e-9
+  )
+  path.write_text(
+    json.dumps(
+      {
+        'keyframes': [
+          {
+            'transform_matrix': c2w,
+            'aperture': 0.1,
+            'fstop': 2.0,
+            'focus_distance': 3.0,
+          }
+        ]
+      }
+    )
+  )
+  with pytest.raises(ValueError, match='give "aperture" or "fstop", not both'):
+    render_tool.load_keyframes(str(path), None, photo)
 
 
 class FakeDataset:
