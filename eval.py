@@ -8,6 +8,13 @@ pixel is the mean of 4 sub-aperture cones (brute-force aperture sampling,
 4x the render time; metric scenes only); the A = 0 test split always uses
 one cone.
 
+With --units_per_metre (scene units per metre) each defocus frame's lens
+is also reported in photographic units: its focus distance in metres and
+the f-number of a thin lens of --focal_length_mm (default: the photos'
+EXIF, else the field of view at --sensor_width_mm) that blurs as much
+(nerfocus_jax/lens_units.py; for Blender's renders that is s / (s - f)
+times Blender's f-stop).
+
 LPIPS is the reference v0.1 metric (nerfocus_jax/lpips.py), AlexNet unless
 --lpips_net=vgg; --nolpips skips it, and images smaller than the net accepts
 (31 pixels a side for AlexNet, 16 for VGG) are scored without it.
@@ -40,6 +47,7 @@ from nerfocus_jax import vis
 
 configs.define_common_flags()
 cli.define_distributed_flags()
+cli.define_lens_unit_flags()
 flags.DEFINE_bool(
   'defocus', False, 'Also render and score the defocus ground truth.'
 )
@@ -136,11 +144,36 @@ def print_table(title, per_image, extra_keys=()):
   width = max([len(r['name']) for r in per_image] + [8])
   header = f'{"image":<{width}}  ' + '  '.join(f'{k:>10}' for k in keys)
   print(f'\n{title}\n{header}\n{"-" * len(header)}')
+
+  def value(r, k):
+    return np.inf if r[k] is None else r[k]  # a pinhole's f-number
+
   for r in per_image:
-    cells = '  '.join(f'{r[k]:>10.4f}' for k in keys)
+    cells = '  '.join(f'{value(r, k):>10.4f}' for k in keys)
     print(f'{r["name"]:<{width}}  {cells}')
-  mean = '  '.join(f'{np.mean([r[k] for r in per_image]):>10.4f}' for k in keys)
+  mean = '  '.join(
+    f'{np.mean([value(r, k) for r in per_image]):>10.4f}' for k in keys
+  )
   print(f'{"mean":<{width}}  {mean}')
+
+
+def add_photographic_lens(per_frame, photo):
+  """Adds each frame's focus in metres and thin-lens f-number, in place.
+
+  Args:
+    per_frame: per-frame dicts with 'aperture' and 'focus_distance' (scene
+      units).
+    photo: a lens_units.PhotoLens with a scale.
+  """
+  apertures = np.array([r['aperture'] for r in per_frame])
+  focus = np.array([r['focus_distance'] for r in per_frame])
+  fstops = photo.fstop(apertures, focus)
+  for r, fstop, metres in zip(
+    per_frame, fstops, photo.units_to_metres(focus), strict=True
+  ):
+    # JSON has no inf: a pinhole's f-number is null.
+    r['fstop'] = float(fstop) if np.isfinite(fstop) else None
+    r['focus_distance_m'] = float(metres)
 
 
 def make_lpips_fn(image_hw):
@@ -181,6 +214,7 @@ def main(argv):
       f'{config.data_dir}: --defocus given but the scene has no defocus '
       'ground truth (transforms_test_defocus.json or defocus.json)'
     )
+  photo = cli.photo_lens(FLAGS, test)
   mesh = parallel.make_mesh()
   model, params, step = cli.load_trained_model(config, test, mesh)
   render_fn = renderer.create_render_fn(model, config)
@@ -240,11 +274,16 @@ def main(argv):
     ):
       r['aperture'] = float(aperture)
       r['focus_distance'] = float(focus)
+    lens_keys = ('aperture', 'focus_distance')
+    if photo.has_scale:
+      add_photographic_lens(per_frame, photo)
+      lens_keys += ('fstop', 'focus_distance_m')
     metrics['defocus'] = summarise(per_frame)
     metrics['defocus']['subapertures'] = num_sub
-    print_table(
-      'defocus ground truth', per_frame, ('aperture', 'focus_distance')
-    )
+    if photo.has_scale:
+      metrics['defocus']['focal_length_mm'] = photo.focal_length_mm
+      metrics['defocus']['units_per_metre'] = photo.units_per_metre
+    print_table('defocus ground truth', per_frame, lens_keys)
 
   path = os.path.join(eval_dir, 'metrics.json')
   if jax.process_index() == 0:

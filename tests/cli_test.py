@@ -93,8 +93,14 @@ def test_train_writes_config_and_events(trained):
 
 def test_eval_writes_metrics(trained):
   scene, straight, _ = trained
-  proc = run_tool('eval.py', *common(scene, straight), '--defocus')
-  assert 'mean' in proc.stdout
+  proc = run_tool(
+    'eval.py',
+    *common(scene, straight),
+    '--defocus',
+    '--units_per_metre=2',
+    '--focal_length_mm=50',
+  )
+  assert 'mean' in proc.stdout and 'focus_distance_m' in proc.stdout
   metrics = json.load(open(os.path.join(straight, 'eval', 'metrics.json')))
   assert metrics['step'] == 20
   assert metrics['num_params'] > 0
@@ -107,6 +113,11 @@ def test_eval_writes_metrics(trained):
   assert len(defocus) == 2
   assert defocus[0]['aperture'] == pytest.approx(0.1)
   assert defocus[0]['focus_distance'] == pytest.approx(3.0)
+  # Photographic (2 units a metre, 50 mm = 0.1 units): 1.5 m and the thin
+  # lens's N = f s / ((s - f) A).
+  assert defocus[0]['focus_distance_m'] == pytest.approx(1.5)
+  assert defocus[0]['fstop'] == pytest.approx(0.1 * 3.0 / (2.9 * 0.1))
+  assert metrics['defocus']['focal_length_mm'] == 50.0
   assert os.path.isfile(os.path.join(straight, 'eval', 'step_20', 'r_0.png'))
 
 
@@ -126,6 +137,8 @@ def test_eval_defocus_with_subapertures(trained):
   metrics = json.load(open(path))
   assert metrics['defocus']['subapertures'] == 4
   assert plain['defocus']['subapertures'] == 1
+  # No --units_per_metre: scene units only.
+  assert 'fstop' not in metrics['defocus']['per_image'][0]
   # A = 0 renders one cone per pixel either way; the defocus frames differ.
   assert metrics['psnr'] == pytest.approx(plain['psnr'], abs=1e-4)
   assert metrics['defocus']['psnr'] != plain['defocus']['psnr']
