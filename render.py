@@ -389,12 +389,7 @@ def check_lens_flags(photo):
   for name in ('focus_distance', 'focus_min', 'focus_max'):
     distance_flag(name, photo)
   if photo.has_scale:
-    print(
-      f'photographic lens: {photo.focal_length_mm:.4g} mm (from '
-      f'{photo.focal_length_source}), {photo.units_per_metre:g} scene units '
-      'per metre',
-      file=sys.stderr,
-    )
+    print(photo.describe(), file=sys.stderr)
 
 
 def render_sequence(renderer, name, poses, apertures, focus_dists, photo):

@@ -8,6 +8,11 @@ with a focal length) and the focus distance in scene units; click the image
 to focus at that pixel's rendered depth; "save" writes the image and
 appends the camera and lens to TRAIN_DIR/view/keyframes.json, which
 `render.py --mode=path --keyframes=FILE` reads. Ctrl+C stops.
+
+With --units_per_metre (scene units per metre) the f-number is a thin
+lens's at a focal length in mm (--focal_length_mm; default: the photos'
+EXIF, else the field of view at --sensor_width_mm) and the focus distance
+is also shown, and editable, in metres.
 """
 
 import signal
@@ -24,6 +29,7 @@ from nerfocus_jax import viewer_app
 
 configs.define_common_flags()
 cli.define_distributed_flags()
+cli.define_lens_unit_flags()
 flags.DEFINE_integer('port', 8080, 'Port on 127.0.0.1 (0: any free port).')
 flags.DEFINE_integer('pose_index', 0, 'Test-split pose to start at.')
 flags.DEFINE_string(
@@ -47,6 +53,9 @@ def main(argv):
       f'--pose_index={FLAGS.pose_index} out of range (test split has '
       f'{test.size} poses)'
     )
+  photo = cli.photo_lens(FLAGS, test)
+  if photo.has_scale:
+    print(photo.describe(), flush=True)
   mesh = parallel.make_mesh()
   model, params, _ = cli.load_trained_model(config, test, mesh)
   viewer = viewer_app.ViewerApp(
@@ -58,6 +67,7 @@ def main(argv):
     port=FLAGS.port,
     save_dir=FLAGS.save_dir,
     pose_index=FLAGS.pose_index,
+    photo=photo,
   )
   stop = threading.Event()
   for sig in (signal.SIGINT, signal.SIGTERM):

@@ -159,6 +159,18 @@ class PhotoLens:
     if upm is not None and not (math.isfinite(upm) and upm > 0):
       raise ValueError(f'--units_per_metre must be > 0, got {upm}')
 
+  def describe(self) -> str:
+    """One line: the focal length, where it came from, and the scale."""
+    scale = (
+      'scale unknown'
+      if self.units_per_metre is None
+      else f'{self.units_per_metre:g} scene units per metre'
+    )
+    return (
+      f'photographic lens: {self.focal_length_mm:.4g} mm (from '
+      f'{self.focal_length_source}), {scale}'
+    )
+
   @property
   def has_scale(self) -> bool:
     """Whether the scene's scale is known."""
@@ -207,17 +219,25 @@ class PhotoLens:
       fstop, self.focal_length_units(what, focal_length_mm), focus_dist
     )
 
-  def fstop(self, aperture: ArrayLike, focus_dist: ArrayLike) -> np.ndarray:
+  def fstop(
+    self,
+    aperture: ArrayLike,
+    focus_dist: ArrayLike,
+    focal_length_mm: Optional[float] = None,
+  ) -> np.ndarray:
     """The f-number of a scene-unit aperture at a scene-unit focus distance.
 
     Args:
       aperture: [...] aperture diameter A, scene units.
-      focus_dist: [...] focus distance, scene units (beyond the focal
-        length).
+      focus_dist: [...] focus distance, scene units.
+      focal_length_mm: a focal length other than this lens's, mm.
 
     Returns:
-      [...] f-number N (inf for A = 0).
+      [...] f-number N (inf for A = 0, NaN where the focus is not beyond
+      the focal length).
     """
     return thin_lens_aperture_to_fstop(
-      aperture, self.focal_length_units('an f-number'), focus_dist
+      aperture,
+      self.focal_length_units('an f-number', focal_length_mm),
+      focus_dist,
     )

@@ -4,7 +4,9 @@ One ViewerApp serves one trained model on 127.0.0.1. The camera of the
 client that moved last is rendered (progressively, nerfocus_jax.viewer)
 and shown to every client as the scene's background image. Every control
 callback is guarded: a bad request shows a message and the viewer keeps
-running.
+running. Given the scene's scale (a lens_units.PhotoLens with one), the
+f-number is a thin lens's at a focal length in mm and the focus distance
+is also shown, and editable, in metres.
 """
 
 from collections.abc import Callable
@@ -22,6 +24,7 @@ import viser
 
 from nerfocus_jax import image
 from nerfocus_jax import lens
+from nerfocus_jax import lens_units
 from nerfocus_jax import parallel
 from nerfocus_jax import renderer
 from nerfocus_jax import viewer
@@ -88,8 +91,11 @@ class ViewerApp:
     save_dir: Optional[str] = None,
     pose_index: int = 0,
     preview_seconds: float = 0.25,
+    photo: Optional[lens_units.PhotoLens] = None,
   ):
     self.config = config
+    # Photographic units only where the scene's scale is known.
+    self.photo = photo if photo is not None and photo.has_scale else None
     self.dataset = dataset
     self.mesh = mesh if mesh is not None else parallel.make_mesh()
     self.num_devices = len(self.mesh.devices.flat)
@@ -167,7 +173,25 @@ class ViewerApp:
 
   def _build_gui(self, aperture: float, focus: float, lo: float, hi: float):
     gui = self.server.gui
-    focal_length = max(2.0 * aperture, 1e-3)
+    if self.photo is None:
+      focal_length = max(2.0 * aperture, 1e-3)
+      focal_label, focal_step = 'focal length', _nice(focal_length / 100)
+      focal_hint = 'Lens focal length f, scene units (f-number mode).'
+      fstop_hint = 'N = f / A (with the focal length below).'
+    else:
+      focal_length, focal_label, focal_step = (
+        self.photo.focal_length_mm,
+        'focal length (mm)',
+        0.1,
+      )
+      focal_hint = (
+        'Lens focal length, mm (f-number mode; default from '
+        f'{self.photo.focal_length_source}).'
+      )
+      fstop_hint = (
+        'N of a thin lens of the focal length below focused at the focus '
+        'distance: A = (f / N) s / (s - f).'
+      )
     with gui.add_folder('Lens'):
       self.gui_mode = gui.add_dropdown(
         'aperture as',
@@ -190,15 +214,15 @@ class ViewerApp:
         step=0.1,
         initial_value=2.0,
         disabled=True,
-        hint='N = f / A (with the focal length below).',
+        hint=fstop_hint,
       )
       self.gui_focal = gui.add_number(
-        'focal length',
+        focal_label,
         initial_value=_round(focal_length),
         min=1e-6,
-        step=_nice(focal_length / 100),
+        step=focal_step,
         disabled=True,
-        hint='Lens focal length f, scene units (f-number mode).',
+        hint=focal_hint,
       )
       self.gui_focus = gui.add_slider(
         'focus distance',
@@ -208,6 +232,15 @@ class ViewerApp:
         initial_value=_round(focus),
         hint='Depth of the plane in focus along the view axis, scene units.',
       )
+      self.gui_focus_m = None
+      if self.photo is not None:
+        self.gui_focus_m = gui.add_number(
+          'focus distance (m)',
+          initial_value=_round(float(self.photo.units_to_metres(focus))),
+          min=1e-6,
+          step=_nice(float(self.photo.units_to_metres(hi)) / 500),
+          hint='The focus distance in metres (--units_per_metre).',
+        )
       self.gui_click = gui.add_checkbox(
         'click to focus',
         initial_value=True,
@@ -239,6 +272,8 @@ class ViewerApp:
       self.gui_focus,
     ):
       handle.on_update(self._on_lens)
+    if self.gui_focus_m is not None:
+      self.gui_focus_m.on_update(self._on_focus_metres)
     self.gui_depth.on_update(self._on_depth_toggle)
     self.gui_resolution.on_update(self._on_resolution)
     self.gui_pose.on_update(self._on_pose)
@@ -250,9 +285,32 @@ class ViewerApp:
   @property
   def aperture(self) -> float:
     """The aperture diameter from the controls, scene units."""
-    if self.gui_mode.value == 'f-number':
+    if self.gui_mode.value != 'f-number':
+      return float(self.gui_aperture.value)
+    if self.photo is None:
       return lens.fstop_to_aperture(self.gui_fstop.value, self.gui_focal.value)
-    return float(self.gui_aperture.value)
+    return float(
+      self.photo.aperture(
+        self.gui_fstop.value,
+        float(self.gui_focus.value),
+        'the f-number',
+        focal_length_mm=self.gui_focal.value,
+      )
+    )
+
+  def fstop_of(self, aperture: float, focus_dist: float) -> float:
+    """The f-number the controls' focal length gives an aperture (scene units).
+
+    A thin lens's (lens_units) where the scale is known, else f / A with
+    the focal length in scene units; inf for a pinhole, NaN where undefined.
+    """
+    if self.photo is None:
+      return viewer.aperture_to_fstop(aperture, self.gui_focal.value)
+    return float(
+      self.photo.fstop(
+        aperture, focus_dist, focal_length_mm=self.gui_focal.value
+      )
+    )
 
   def current_view(self) -> Optional[viewer.View]:
     """The View of the client that moved last (None before one connects)."""
@@ -296,11 +354,14 @@ class ViewerApp:
           self.gui_aperture.max = _nice(2 * aperture)
         self.gui_aperture.value = _round(aperture)
       else:
-        fstop = viewer.aperture_to_fstop(
-          self.gui_aperture.value, self.gui_focal.value
+        fstop = self.fstop_of(
+          self.gui_aperture.value, float(self.gui_focus.value)
         )
-        if math.isfinite(fstop):
+        if math.isfinite(fstop) and fstop > 0:
           self.gui_fstop.value = min(max(_round(fstop), 0.5), 64.0)
+      if self.gui_focus_m is not None:
+        metres = self.photo.units_to_metres(self.gui_focus.value)
+        self.gui_focus_m.value = _round(float(metres))
     finally:
       self._updating = False
 
@@ -321,6 +382,17 @@ class ViewerApp:
       return
     self._sync_lens_controls()
     self.rerender()
+
+  @_guarded
+  def _on_focus_metres(self, _event: Any):
+    if self._updating:
+      return
+    metres = float(self.gui_focus_m.value)
+    if not metres > 0:
+      raise ValueError(f'the focus distance must be > 0 m, got {metres}')
+    self.set_focus(
+      float(self.photo.metres_to_units(metres, 'focus distance (m)'))
+    )
 
   @_guarded
   def _on_depth_toggle(self, _event: Any):
@@ -407,12 +479,17 @@ class ViewerApp:
     name = f'shot_{index:04d}.png'
     png = os.path.join(self.save_dir, name)
     iio.imwrite(png, image.to8b(frame.rgb))
+    extra = {}
+    if self.photo is not None:
+      # A record: render.py reads the scene-unit values above it.
+      extra['photo'] = self.photographic(frame.view)
     entry = viewer.keyframe_entry(
       frame.view.c2w,
       frame.view.aperture,
       frame.view.focus_dist,
       image=name,
       fov_y_degrees=math.degrees(frame.view.fov_y),
+      **extra,
     )
     count = viewer.append_keyframe(keyframes, entry)
     height, width = frame.depth.shape
@@ -420,6 +497,21 @@ class ViewerApp:
       f'saved {png} ({width}x{height}) and keyframe {count} in {keyframes}'
     )
     return png, keyframes
+
+  def photographic(self, view: viewer.View) -> dict:
+    """A view's lens in photographic units (needs the scale).
+
+    Returns:
+      {"fstop" (None for a pinhole, or a focus inside the focal length),
+      "focal_length_mm", "focus_distance_m", "units_per_metre"}.
+    """
+    fstop = self.fstop_of(view.aperture, view.focus_dist)
+    return {
+      'fstop': fstop if math.isfinite(fstop) else None,
+      'focal_length_mm': float(self.gui_focal.value),
+      'focus_distance_m': float(self.photo.units_to_metres(view.focus_dist)),
+      'units_per_metre': self.photo.units_per_metre,
+    }
 
   # -- Display.
 
@@ -443,11 +535,24 @@ class ViewerApp:
     state = 'done' if frame.final else 'refining'
     if frame.subapertures > 1:
       state += f', {frame.subapertures} sub-apertures'
-    self.gui_status.content = (
+    text = (
       f'{width}x{height} in {frame.seconds:.2f} s (level {frame.level + 1}'
       f'/{levels}, {state}); A = {frame.view.aperture:.4g}, '
       f'l = {frame.view.focus_dist:.4g}'
     )
+    if self.photo is not None:
+      photo = self.photographic(frame.view)
+      if frame.view.aperture <= 0:
+        aperture = 'pinhole'
+      elif photo['fstop'] is None:
+        aperture = 'no f-number (focus inside the focal length)'
+      else:
+        aperture = f'f/{photo["fstop"]:.3g}'
+      text += (
+        f' ({aperture} at {photo["focal_length_mm"]:.4g} mm, focus '
+        f'{photo["focus_distance_m"]:.4g} m)'
+      )
+    self.gui_status.content = text
 
   def stop(self):
     """Stops rendering and the server."""

@@ -455,6 +455,53 @@ def test_save_writes_png_and_keyframe(app):
   assert focus[-1] == pytest.approx(3.5)
 
 
+def test_photographic_lens_controls(run_dir, tiny_scene, tmp_path):
+  """With a scale: f-number of a thin lens in mm, focus also in metres."""
+  configs.parse_gin([DEBUG_GIN], [], data_dir=tiny_scene, train_dir=run_dir)
+  config = configs.load_config()
+  test = datasets.load_dataset('test', config)
+  mesh = parallel.make_mesh()
+  model, params, _ = cli.load_trained_model(config, test, mesh)
+  # 2 scene units a metre: 50 mm is 0.1 units.
+  photo = lens_units.PhotoLens(50.0, 'test', units_per_metre=2.0)
+  served = viewer_app.ViewerApp(
+    config,
+    test,
+    model,
+    params,
+    mesh=mesh,
+    port=0,
+    save_dir=str(tmp_path),
+    photo=photo,
+  )
+  try:
+    assert served.gui_focal.label == 'focal length (mm)'
+    assert served.gui_focal.value == 50.0
+    served.gui_focus.value = 3.0
+    assert served.gui_focus_m.value == pytest.approx(1.5)
+    served.gui_focus_m.value = 2.0
+    assert served.gui_focus.value == pytest.approx(4.0)
+    served.gui_mode.value = 'f-number'
+    served.gui_fstop.value = 2.0
+    # A = (f / N) s / (s - f), f = 0.1 and s = 4 scene units.
+    expected = 0.05 * 4.0 / 3.9
+    assert served.aperture == pytest.approx(expected)
+    frame = render_now(served)
+    assert frame.view.aperture == pytest.approx(expected)
+    assert '(f/2 at 50 mm, focus 2 m)' in served.gui_status.content
+    _, keyframes = served.save()
+    saved = json.load(open(keyframes))['keyframes'][-1]
+    assert saved['aperture'] == pytest.approx(expected)
+    assert saved['photo']['fstop'] == pytest.approx(2.0)
+    assert saved['photo']['focus_distance_m'] == pytest.approx(2.0)
+    # The diameter shows its thin-lens f-number.
+    served.gui_mode.value = 'diameter'
+    served.gui_aperture.value = 0.02
+    assert served.gui_fstop.value == pytest.approx(0.1 * 4 / (3.9 * 0.02), 1e-3)
+  finally:
+    served.stop()
+
+
 # -- view.py as a user runs it.
 
 
