@@ -23,7 +23,6 @@ from typing import Optional
 
 import imageio.v3 as iio
 import numpy as np
-import PIL.Image
 
 from nerfocus_jax import blur
 from nerfocus_jax import camera_utils
@@ -36,10 +35,6 @@ IMAGE_EXTENSIONS = ('.png', '.jpg', '.jpeg')
 NDC_NEAR = 1.0
 # A rotation whose |det| is below this is treated as singular.
 SINGULAR_DET = 1e-6
-# EXIF tags: the Exif sub-IFD and its FocalLength (mm), as in the EXIF 2.3
-# standard.
-_EXIF_IFD = 0x8769
-_EXIF_FOCAL_LENGTH = 0x920A
 
 
 class DataError(ValueError):
@@ -130,24 +125,6 @@ def load_image(path: str) -> np.ndarray:
     # Grey (+ alpha): replicate the grey channel.
     img = np.concatenate([np.repeat(img[..., :1], 3, -1), img[..., 1:]], -1)
   return img
-
-
-def exif_focal_length_mm(path: str) -> Optional[float]:
-  """A photo's EXIF FocalLength in mm, or None where it has none.
-
-  Only the header is read. A missing, unreadable or zero value is None: the
-  focal length is a default for photographic lens settings, never required.
-  """
-  try:
-    with PIL.Image.open(path) as img:
-      exif = img.getexif()
-      value = exif.get_ifd(_EXIF_IFD).get(_EXIF_FOCAL_LENGTH)
-      if value is None:
-        value = exif.get(_EXIF_FOCAL_LENGTH)
-      mm = float(value) if value is not None else None
-  except (OSError, ValueError, TypeError, ZeroDivisionError):
-    return None
-  return mm if mm is not None and np.isfinite(mm) and mm > 0 else None
 
 
 def to_rgb(img: np.ndarray, white_bkgd: bool) -> np.ndarray:

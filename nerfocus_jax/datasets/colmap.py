@@ -38,6 +38,7 @@ import numpy as np
 
 from nerfocus_jax.datasets import base
 from nerfocus_jax.datasets import capture
+from nerfocus_jax.datasets import exif
 
 # Parameter layouts of the supported COLMAP camera models:
 # fx, fy, cx, cy, (k1, k2, p1, p2, k3) from COLMAP's params.
@@ -300,7 +301,7 @@ class Colmap(capture.CaptureDataset):
       images, sizes, indices, factor, cameras_file, config.white_bkgd
     )
     self.names = [images[i].name for i in indices]
-    self.exif_focal_length_mm = base.exif_focal_length_mm(
+    self.exif_focal_length_mm = exif.focal_length_mm(
       os.path.join(self.data_dir, 'images', self.names[0])
     )
     self.camera_ids = np.array([images[i].camera_id for i in indices])

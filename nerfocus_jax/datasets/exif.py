@@ -1,4 +1,4 @@
-"""The EXIF orientation tag of a photo: reading it and turning pixels by it.
+"""A photo's EXIF tags: its orientation (turning pixels by it), focal length.
 
 A camera stores a photo's pixels as its sensor read them and records how to
 turn them for display in the EXIF orientation tag (1: as stored; 6: turn 90
@@ -16,11 +16,16 @@ photos: capture.py turns a photo by its tag where the stored array does not
 fit its camera and the turned one does.
 """
 
+from typing import Optional
+
 import numpy as np
 from PIL import Image
 
 # The EXIF tag number of the orientation.
 ORIENTATION_TAG = 0x0112
+# The Exif sub-IFD and its FocalLength (mm), as in the EXIF 2.3 standard.
+EXIF_IFD = 0x8769
+FOCAL_LENGTH_TAG = 0x920A
 
 
 def read_orientation(path: str) -> int:
@@ -76,3 +81,21 @@ def apply_orientation(img: np.ndarray, orientation: int) -> np.ndarray:
   if orientation == 8:
     return np.swapaxes(img, 0, 1)[::-1]
   return img
+
+
+def focal_length_mm(path: str) -> Optional[float]:
+  """A photo's EXIF FocalLength in mm, or None where it has none.
+
+  Only the header is read. A missing, unreadable or zero value is None: the
+  focal length is a default for photographic lens settings, never required.
+  """
+  try:
+    with Image.open(path) as img:
+      exif = img.getexif()
+      value = exif.get_ifd(EXIF_IFD).get(FOCAL_LENGTH_TAG)
+      if value is None:
+        value = exif.get(FOCAL_LENGTH_TAG)
+      mm = float(value) if value is not None else None
+  except (OSError, ValueError, TypeError, ZeroDivisionError):
+    return None
+  return mm if mm is not None and np.isfinite(mm) and mm > 0 else None

@@ -14,6 +14,7 @@ import numpy as np
 
 from nerfocus_jax import camera_utils
 from nerfocus_jax.datasets import base
+from nerfocus_jax.datasets import exif
 
 # LLFF: optional per-image lens settings of the photos (training from
 # defocused photos), {"image name": {"aperture": A, "focus_distance": l}}.
@@ -146,7 +147,7 @@ class LLFF(base.Dataset):
     indices = indices[self._kept(indices.size)]
     self.poses_bounds_indices = indices
     self.names = [names[i] for i in indices]
-    self.exif_focal_length_mm = base.exif_focal_length_mm(
+    self.exif_focal_length_mm = exif.focal_length_mm(
       os.path.join(folder, self.names[0])
     )
     _, self.images = _load_llff_images(

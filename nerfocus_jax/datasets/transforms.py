@@ -54,6 +54,7 @@ import numpy as np
 from nerfocus_jax import camera_utils
 from nerfocus_jax.datasets import base
 from nerfocus_jax.datasets import capture
+from nerfocus_jax.datasets import exif
 
 TRANSFORMS_FILE = 'transforms.json'
 # camera_model values this loader handles: all perspective with at most the
@@ -423,7 +424,7 @@ class Transforms(capture.CaptureDataset):
       config.white_bkgd,
     )
     self.names = [os.path.basename(paths[i]) for i in indices]
-    self.exif_focal_length_mm = base.exif_focal_length_mm(paths[indices[0]])
+    self.exif_focal_length_mm = exif.focal_length_mm(paths[indices[0]])
     self._set_cameras(c2ws, intrinsics, distortion, indices, factor)
     # Bounds from the sparse points, else the cameras (module docstring).
     ply = meta.get('ply_file_path')
