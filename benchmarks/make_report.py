@@ -394,14 +394,20 @@ def _split_tables(report: dict, names) -> list[str]:
   """The means over each split of the validation set ('tune', 'test')."""
   splits = report.get('split_summary', {})
   lines = []
-  for split in ('tune', 'test'):
+  for split in ('tune', 'tune_sound', 'test', 'test_sound'):
     rows = {c: by[split] for c, by in splits.items() if split in by}
     if not rows:
       continue
     scenes = sorted({s for summary in rows.values() for s in summary['scenes']})
+    which = f'the **{split}** scenes'
+    if split.endswith('_sound'):
+      which = (
+        f'the **{split[: -len("_sound")]}** scenes without the defective '
+        'ones (splits.json `defects`)'
+      )
     lines += [
       '',
-      f'Mean +/- std over the **{split}** scenes ({", ".join(scenes)}):',
+      f'Mean +/- std over {which} ({", ".join(scenes)}):',
       '',
       '| config | params | A = 0 PSNR | A = 0 SSIM | A = 0 LPIPS | defocus '
       'PSNR | defocus SSIM | defocus LPIPS | floor | own A = 0 | gain | '

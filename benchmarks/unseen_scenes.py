@@ -346,12 +346,22 @@ def run_one(name, config, scene, args, configs=None) -> dict | None:
 
 
 def load_splits(data_root: str) -> dict[str, list[str]]:
-  """{'tune': [...], 'test': [...]} of the validation set's scenes."""
+  """{'tune': [...], 'test': [...]} of the validation set's scenes.
+
+  Where splits.json names defective scenes ('defects': scenes no radiance
+  field can match), 'tune_sound' and 'test_sound' are the splits without
+  them, for means that the defect does not move.
+  """
   path = os.path.join(data_root, SPLITS_FILE)
   if not os.path.isfile(path):
     return {'tune': list(FIRST_SCENES), 'test': []}
   splits = utils.load_json(path)
-  return {name: list(splits[name]) for name in SPLIT_NAMES}
+  out = {name: list(splits[name]) for name in SPLIT_NAMES}
+  defects = splits.get('defects', {})
+  if defects:
+    for name in SPLIT_NAMES:
+      out[f'{name}_sound'] = [s for s in splits[name] if s not in defects]
+  return out
 
 
 def split_summaries(runs: list[dict], splits: dict[str, list[str]]) -> dict:

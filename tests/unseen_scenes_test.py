@@ -188,6 +188,25 @@ def test_splits_come_from_the_validation_set(unseen, tmp_path):
     'tune': list(unseen.FIRST_SCENES),
     'test': [],
   }
+  # Defective scenes: each split also without them.
+  (tmp_path / 'splits.json').write_text(
+    json.dumps(
+      {
+        'tune': ['a', 'b'],
+        'test': ['c', 'd'],
+        'defects': {'b': 'why', 'd': 'why'},
+      }
+    )
+  )
+  assert unseen.load_splits(str(tmp_path)) == {
+    'tune': ['a', 'b'],
+    'test': ['c', 'd'],
+    'tune_sound': ['a'],
+    'test_sound': ['c'],
+  }
+  for split in ('tune', 'test'):
+    sound = set(shipped[f'{split}_sound'])
+    assert sound < set(shipped[split]) and not sound & {'object_6', 'object_8'}
 
 
 def test_split_summaries_mean_over_each_splits_scenes(unseen):

@@ -109,6 +109,15 @@ SPLITS = {
   ],
   'test': ['object_8', 'object_9', 'forward_10', 'forward_11'],
 }
+# Scenes no radiance field can match, and why (splits.json 'defects'): the
+# benchmarks report their splits' means with and without them.
+DEFECTS = {
+  name: 'one-sided dome: cameras at radius 4 outside it see through its '
+  'outward face and its inward face is opaque, so each dome point is empty '
+  'for the cameras on its side and opaque for those across: view-dependent '
+  'opacity (docs/scenes.md, Known defect)'
+  for name in ('object_6', 'object_8')
+}
 # How each scene differs from the others (splits.json).
 NOTES = {
   'object_1': '128 px square object scene on a floor disk, white (empty) '
@@ -238,6 +247,7 @@ def write_splits(out_dir: str) -> str:
     'never used to choose. Kinds from tools/make_validation_set.py '
     'scene_kinds; every split has BOTH_SPLITS_KINDS.',
     **SPLITS,
+    'defects': DEFECTS,
     'scenes': scenes,
   }
   path = os.path.join(out_dir, 'splits.json')
