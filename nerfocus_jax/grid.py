@@ -330,3 +330,123 @@ def encode(
   feats = _weighted_read(table, jnp.clip(x, 0.0, 1.0), w, layout)
   features = feats.reshape(feats.shape[:-2] + (-1,))
   return features, jnp.mean(inside.astype(features.dtype), axis=-1)
+
+
+# Level L >= 1 of a max pyramid bounds the values within this many of its
+# own vertex spacings of a read point (max_pyramid). 2 reaches about half as
+# far past a cone's radius as 1 does, at the same cost.
+MAX_PYRAMID_COVER = 2
+
+
+def _max_pool_2x(values: jax.Array, half_window: int) -> jax.Array:
+  """Every other vertex's max over the vertices within half_window of it.
+
+  Args:
+    values: [a + 1, b + 1, c + 1, F] vertex values.
+    half_window: the window's half side, in vertices (inf norm).
+
+  Returns:
+    [ceil(a / 2) + 1, ceil(b / 2) + 1, ceil(c / 2) + 1, F]: at vertex v the
+    max of values[j] over |j - 2 v|_inf <= half_window, per feature.
+  """
+  # Separable: a max over a cube is a max along each axis in turn. The pad
+  # is -inf (reduce_window's init), so it never wins a window; an odd
+  # number of cells pads the far side by one vertex more, so the coarse
+  # lattice still spans the fine one.
+  for axis in range(3):
+    cells = values.shape[axis] - 1
+    coarse = -(-cells // 2)
+    window, strides, padding = [1] * 4, [1] * 4, [(0, 0)] * 4
+    window[axis], strides[axis] = 2 * half_window + 1, 2
+    padding[axis] = (half_window, half_window + 2 * coarse - cells)
+    values = jax.lax.reduce_window(
+      values, -jnp.inf, jax.lax.max, window, strides, padding
+    )
+  return values
+
+
+def max_pyramid(values: jax.Array, num_levels: int) -> tuple[jax.Array, ...]:
+  """A dense level's vertex values and its dilated, coarser copies.
+
+  Level 0 is values itself, with cell h_0. Level L >= 1 has vertex spacing
+  h_L = 2^L h_0 and holds at vertex v the max of the level-0 values at the
+  vertices j with |j - v|_inf <= (MAX_PYRAMID_COVER + 1) h_L. A trilinear
+  read of level L at a point p is a convex combination of the 8 corners of
+  p's cell, each within h_L of p, so it is >= every level-0 value within
+  MAX_PYRAMID_COVER h_L of p, and it reads nothing farther than
+  (MAX_PYRAMID_COVER + 2) h_L. Negated values give a min pyramid. Gradients
+  pass to each window's argmax.
+
+  Args:
+    values: [n + 1, n + 1, n + 1, F] vertex values of a dense level,
+      indexed [z, y, x] (dense_indices' row-major order, reshaped).
+    num_levels: the levels to build above level 0 (>= 0).
+
+  Returns:
+    num_levels + 1 arrays, level L [m_L + 1, m_L + 1, m_L + 1, F] with
+    m_L = ceil(n / 2^L).
+  """
+  levels = [values]
+  # Level 1 pools level 0 over (cover + 1) h_1; each later level pools its
+  # predecessor over (cover + 1) of the predecessor's spacings, which with
+  # the predecessor's own window makes (cover + 1) of its own.
+  half_window = 2 * (MAX_PYRAMID_COVER + 1)
+  for _ in range(num_levels):
+    levels.append(_max_pool_2x(levels[-1], half_window))
+    half_window = MAX_PYRAMID_COVER + 1
+  return tuple(levels)
+
+
+def max_pyramid_level(radii: jax.Array, num_levels: int) -> jax.Array:
+  """The max pyramid level that bounds each cone's cross-section.
+
+  Args:
+    radii: [...] cone radii in level-0 cells (>= 0).
+    num_levels: the levels built above level 0.
+
+  Returns:
+    [...] int32 levels: 0 (the plain level-0 read) for a radius under one
+    cell, else the smallest L >= 1 with MAX_PYRAMID_COVER 2^L >= radius + 1
+    (max_pyramid: a level-0 value within radius + 1 cells of the point is
+    within radius of some point of the cross-section's disk), at most
+    num_levels.
+  """
+  covers = MAX_PYRAMID_COVER * 2.0 ** np.arange(1, max(num_levels, 1))
+  short = jnp.sum(covers < radii[..., None] + 1, axis=-1, dtype=jnp.int32)
+  return jnp.where(radii < 1, 0, jnp.minimum(1 + short, num_levels))
+
+
+def read_max_pyramid(
+  levels: tuple[jax.Array, ...], x: jax.Array, level: jax.Array
+) -> jax.Array:
+  """Trilinear read of each point at its own level of a max pyramid.
+
+  Level 0 reads as interpolate does on a dense level.
+
+  Args:
+    levels: max_pyramid's arrays.
+    x: [..., 3] points in unit box coordinates, in [0, 1].
+    level: [...] int32 level of each point.
+
+  Returns:
+    [..., F] the interpolated values.
+  """
+  cells = levels[0].shape[0] - 1
+  res = np.array([v.shape[0] - 1 for v in levels], np.int32)
+  rows = [v.size // v.shape[-1] for v in levels]
+  offsets = np.cumsum([0] + rows[:-1]).astype(np.int32)
+  # Level L spans m_L 2^L >= n level-0 cells: a point's coordinate in it.
+  fraction = np.array(
+    [cells / (2**i * m) for i, m in enumerate(res)], np.float32
+  )
+  table = jnp.concatenate([v.reshape(-1, v.shape[-1]) for v in levels])
+  level = level[..., None]
+  idx, w = level_corners(
+    x * jnp.asarray(fraction)[level],
+    jnp.asarray(res)[level],
+    1,
+    jnp.asarray(offsets)[level],
+    True,
+  )
+  values = table.at[idx].get(mode='promise_in_bounds')  # [..., 8, F]
+  return jnp.einsum('...c,...cf->...f', w, values)

@@ -376,3 +376,84 @@ def test_points_outside_the_box_are_flagged():
   encode = jax.jit(grid.encode, static_argnums=(3, 5))
   _, inside = encode(table, pts, jnp.zeros((2, 1)), layout, jnp.zeros(3), 1.0)
   np.testing.assert_array_equal(np.asarray(inside), [1.0, 0.0])
+
+
+def _vertex_positions(n):
+  """[(n + 1)^3, 3] (x, y, z) cell coordinates of a [z, y, x] array's rows."""
+  zyx = np.stack(np.meshgrid(*[np.arange(n + 1)] * 3, indexing='ij'), -1)
+  return zyx.reshape(-1, 3)[:, ::-1].astype(np.float64)
+
+
+@pytest.mark.parametrize('cells', [8, 9])
+def test_max_pyramid_reads_bound_the_values_within_their_cover(cells):
+  """Level L >= 1 read at p is >= every level-0 value within
+  MAX_PYRAMID_COVER 2^L cells of p and <= the max within (cover + 2) 2^L
+  (float64 brute force over the vertices, both features); level 0 reads
+  as interpolate on a dense level; odd resolutions too."""
+  rng = np.random.default_rng(cells)
+  values = rng.normal(size=(cells + 1,) * 3 + (2,)).astype(np.float32)
+  num_levels = 3
+  levels = grid.max_pyramid(jnp.asarray(values), num_levels)
+  assert [v.shape[0] for v in levels] == [
+    -(-cells // 2**i) + 1 for i in range(num_levels + 1)
+  ]
+  x = rng.uniform(size=(400, 3))
+  level = rng.integers(1, num_levels + 1, 400)
+  got = np.asarray(
+    grid.read_max_pyramid(
+      levels, jnp.asarray(x, jnp.float32), jnp.asarray(level, jnp.int32)
+    )
+  )
+  vertices = _vertex_positions(cells)
+  flat = values.reshape(-1, 2).astype(np.float64)
+  cover = grid.MAX_PYRAMID_COVER
+  for p, lvl, out in zip(x * cells, level, got, strict=True):
+    dist = np.abs(vertices - p).max(axis=-1)
+    lower = flat[dist <= cover * 2**lvl].max(axis=0)
+    upper = flat[dist <= (cover + 2) * 2**lvl].max(axis=0)
+    assert np.all(out >= lower - 1e-6) and np.all(out <= upper + 1e-6)
+  layout = grid.make_layout(1, 14, 2, cells, cells)
+  table = jnp.asarray(values.reshape(-1, 2))
+  zero = jnp.zeros(400, jnp.int32)
+  np.testing.assert_allclose(
+    grid.read_max_pyramid(levels, jnp.asarray(x, jnp.float32), zero),
+    grid.interpolate(table, jnp.asarray(x, jnp.float32), layout)[:, 0],
+    rtol=0,
+    atol=1e-6,
+  )
+
+
+def test_max_pyramid_level_is_the_finest_that_covers_the_radius():
+  """Under a cell: level 0; else the smallest L >= 1 whose cover
+  MAX_PYRAMID_COVER 2^L is >= radius + 1 cell, clipped to the levels."""
+  cover = grid.MAX_PYRAMID_COVER
+  radii = np.concatenate([np.linspace(0, 40, 801), [0.999, 1.0, 3.0, 7.0]])
+  for num_levels in (0, 1, 4):
+    level = np.asarray(
+      grid.max_pyramid_level(jnp.asarray(radii, jnp.float32), num_levels)
+    )
+    for r, lvl in zip(radii, level, strict=True):
+      if r < 1 or num_levels == 0:
+        assert lvl == 0
+        continue
+      assert 1 <= lvl <= num_levels
+      assert lvl == num_levels or cover * 2**lvl >= r + 1
+      assert lvl == 1 or cover * 2 ** (lvl - 1) < r + 1
+
+
+def test_max_pyramid_gradient_goes_to_the_windows_argmax():
+  """A read's gradient is finite, sums to 1 (convex weights, one argmax a
+  window) and sits on at most 8 vertices, each its window's max."""
+  rng = np.random.default_rng(3)
+  values = jnp.asarray(rng.normal(size=(17, 17, 17, 1)), jnp.float32)
+  x = jnp.asarray([[0.37, 0.52, 0.61]], jnp.float32)
+
+  def read(v):
+    levels = grid.max_pyramid(v, 2)
+    return grid.read_max_pyramid(levels, x, jnp.asarray([2])).sum()
+
+  g = np.asarray(jax.grad(read)(values))
+  assert np.all(np.isfinite(g))
+  np.testing.assert_allclose(g.sum(), 1.0, rtol=1e-5)
+  assert 1 <= np.count_nonzero(g) <= 8
+  assert np.all(np.asarray(values)[g != 0] > 1.0)
