@@ -140,6 +140,24 @@ def cast_rays(
   return means + origins[..., None, :], covs
 
 
+def _optical_depths(
+  density: jax.Array, tdist: jax.Array, dirs: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+  """Each interval's optical depth [..., n] and the depth before it."""
+  t_delta = tdist[..., 1:] - tdist[..., :-1]
+  density_delta = (
+    density * t_delta * jnp.linalg.norm(dirs[..., None, :], axis=-1)
+  )
+  before = jnp.concatenate(
+    [
+      jnp.zeros_like(density_delta[..., :1]),
+      jnp.cumsum(density_delta[..., :-1], axis=-1),
+    ],
+    axis=-1,
+  )
+  return density_delta, before
+
+
 def compute_alpha_weights(
   density: jax.Array, tdist: jax.Array, dirs: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -153,21 +171,38 @@ def compute_alpha_weights(
   Returns:
     weights [..., n] and transmittance [..., n] before each interval.
   """
-  t_delta = tdist[..., 1:] - tdist[..., :-1]
-  density_delta = (
-    density * t_delta * jnp.linalg.norm(dirs[..., None, :], axis=-1)
-  )
+  density_delta, before = _optical_depths(density, tdist, dirs)
   alpha = 1 - jnp.exp(-density_delta)
-  trans = jnp.exp(
-    -jnp.concatenate(
-      [
-        jnp.zeros_like(density_delta[..., :1]),
-        jnp.cumsum(density_delta[..., :-1], axis=-1),
-      ],
-      axis=-1,
-    )
-  )
+  trans = jnp.exp(-before)
   return alpha * trans, trans
+
+
+def bounding_weights(
+  density_max: jax.Array,
+  density_min: jax.Array,
+  tdist: jax.Array,
+  dirs: jax.Array,
+) -> jax.Array:
+  """Weights no smaller than those of any density between two bounds.
+
+  A weight is alpha times the transmittance before the interval: alpha
+  grows with the interval's own density and the transmittance falls with
+  the densities before it, so alpha from density_max and transmittance
+  from density_min bound the weights of every density in between. Equal
+  bounds give compute_alpha_weights' weights.
+
+  Args:
+    density_max: [..., n] upper bounds on the densities.
+    density_min: [..., n] lower bounds (<= density_max, >= 0).
+    tdist: [..., n + 1] interval endpoints.
+    dirs: [..., 3] ray directions; interval lengths are scaled by their norm.
+
+  Returns:
+    [..., n] the weights (their sum may exceed 1).
+  """
+  density_delta, _ = _optical_depths(density_max, tdist, dirs)
+  _, before = _optical_depths(density_min, tdist, dirs)
+  return (1 - jnp.exp(-density_delta)) * jnp.exp(-before)
 
 
 def volumetric_rendering(

@@ -272,3 +272,25 @@ def test_alpha_weights_finite(scale):
 
   value, grad = jax.value_and_grad(loss)(density)
   assert np.isfinite(value) and np.all(np.isfinite(grad))
+
+
+def test_bounding_weights_bound_every_density_between():
+  """Alpha from the upper bound and transmittance from the lower bound the
+  weights of any density between them; equal bounds give the weights."""
+  rng = np.random.default_rng(5)
+  tdist = jnp.asarray(np.sort(rng.uniform(2, 6, (50, 17)), -1), jnp.float32)
+  dirs = jnp.asarray(rng.normal(size=(50, 3)), jnp.float32)
+  low = rng.exponential(0.5, (50, 16)) * rng.binomial(1, 0.5, (50, 16))
+  high = low + rng.exponential(2.0, (50, 16))
+  bound = render.bounding_weights(
+    jnp.asarray(high, jnp.float32), jnp.asarray(low, jnp.float32), tdist, dirs
+  )
+  for frac in rng.uniform(size=(20, 50, 16)):
+    density = jnp.asarray(low + frac * (high - low), jnp.float32)
+    w, _ = render.compute_alpha_weights(density, tdist, dirs)
+    assert np.all(np.asarray(w) <= np.asarray(bound) + 1e-6)
+  same = jnp.asarray(high, jnp.float32)
+  w, _ = render.compute_alpha_weights(same, tdist, dirs)
+  np.testing.assert_array_equal(
+    render.bounding_weights(same, same, tdist, dirs), w
+  )
