@@ -288,16 +288,33 @@ class ProposalGrid(nn.Module):
   dense level (8 rows a sample, no MLP), trained only by the interlevel
   loss to bound the field's weights (stepfun.lossfun_outer).
 
+  A wide cone reads the field off its axis, up to its radius. So that the
+  proposal never skips a frustum such a cone still reads, a point whose
+  cone is at least a cell wide reads max and min pyramids of the table
+  (grid.max_pyramid) at the level that covers its cross-section
+  (grid.max_pyramid_level): bounds on the table's density anywhere within
+  the cone's radius of the point, which render.bounding_weights turns into
+  weights no smaller than those of any density between them. The pyramid
+  dilates along the ray as much as across it.
+
   Attributes:
     resolution: cells per box side.
     density_bias: added before the softplus; the table starts at 0.
+    cone_levels: levels of the max pyramid above the table (the widest
+      cone it bounds has a radius of grid.MAX_PYRAMID_COVER 2^cone_levels
+      - 1 cells); 0 reads every point on the axis alone.
   """
 
   resolution: int = 64
   density_bias: float = -1.0
+  cone_levels: int = 4
 
   def setup(self):
     """Creates the table, one dense level of (resolution + 1)^3 rows."""
+    if self.cone_levels < 0:
+      raise ValueError(
+        f'ProposalGrid.cone_levels must be >= 0, got {self.cone_levels}'
+      )
     rows = (self.resolution + 1) ** 3
     self.layout = grid.make_layout(
       1, max(4, (rows - 1).bit_length()), 1, self.resolution, self.resolution
@@ -307,13 +324,51 @@ class ProposalGrid(nn.Module):
     )
 
   def __call__(
-    self, points: jax.Array, box_center: jax.Array, box_half_size: float
-  ) -> jax.Array:
-    """Density at points [..., 3] (world or NDC units) -> [...], 0 outside."""
-    x = (points - (box_center - box_half_size)) / (2 * box_half_size)
-    inside = jnp.all((x >= 0) & (x <= 1), axis=-1)
-    raw = grid.interpolate(self.table, x, self.layout)[..., 0, 0]
-    return nn.softplus(raw + self.density_bias) * inside
+    self,
+    points: jax.Array,
+    radii: jax.Array,
+    box_center: jax.Array,
+    box_half_size: float,
+  ) -> tuple[jax.Array, jax.Array]:
+    """Bounds on the density over each cone's cross-section at points.
+
+    Args:
+      points: [..., 3] points on the rays' axes (world or NDC units).
+      radii: [...] the composite cone's radius at each point (same units).
+      box_center: [3] the box's centre.
+      box_half_size: the box's half side.
+
+    Returns:
+      The density's max and min over the cross-section, [...] each: 0
+      where it misses the box (max) or leaves it (min); both the density
+      at the point for a cone under a cell wide, or with cone_levels 0.
+    """
+    side = 2 * box_half_size
+    x = (points - (box_center - box_half_size)) / side
+    if self.cone_levels == 0:
+      inside = jnp.all((x >= 0) & (x <= 1), axis=-1)
+      raw = grid.interpolate(self.table, x, self.layout)[..., 0, 0]
+      density = nn.softplus(raw + self.density_bias) * inside
+      return density, density
+    level = grid.max_pyramid_level(
+      radii / side * self.resolution, self.cone_levels
+    )
+    # The raw values are pooled (max commutes with the monotone softplus);
+    # the negated ones give the min in the same gather.
+    values = self.table.reshape((self.resolution + 1,) * 3 + (1,))
+    levels = grid.max_pyramid(
+      jnp.concatenate([values, -values], axis=-1), self.cone_levels
+    )
+    clipped = jnp.clip(x, 0.0, 1.0)
+    raw = grid.read_max_pyramid(levels, clipped, level)
+    # A cross-section that reaches into the box is read at the box point
+    # nearest its centre, no farther from any of its points in the box.
+    reach = jnp.where(level > 0, radii / side, 0.0)[..., None]
+    meets = jnp.all(jnp.abs(x - clipped) <= reach, axis=-1)
+    within = jnp.all((x >= reach) & (x <= 1 - reach), axis=-1)
+    density_max = nn.softplus(raw[..., 0] + self.density_bias) * meets
+    density_min = nn.softplus(self.density_bias - raw[..., 1]) * within
+    return density_max, density_min
 
 
 @gin.configurable
@@ -461,23 +516,29 @@ class Model(nn.Module):
       rng, tdist, weights, num_samples, self.resample_padding
     )
 
-  def _proposal_weights(self, tdist: jax.Array, rays: utils.Rays) -> jax.Array:
+  def _proposal_weights(
+    self, tdist: jax.Array, rays: utils.Rays, profile: cones.ConeProfile
+  ) -> jax.Array:
     """The proposal's compositing weights [..., n] of the intervals.
 
-    Its density is read at each interval's midpoint on the ray's axis.
+    Its density is read at each interval's midpoint on the ray's axis,
+    bounded over the composite cone's cross-section there (ProposalGrid),
+    and the weights bound those of any density between the bounds.
     """
     t_mids = 0.5 * (tdist[..., 1:] + tdist[..., :-1])
     points = (
       rays.origins[..., None, :]
       + rays.directions[..., None, :] * t_mids[..., None]
     )
-    density = self.proposal(
+    density_max, density_min = self.proposal(
       points,
+      cones.composite_radius(t_mids, profile),
       jnp.asarray(self.grid.box_center, jnp.float32),
       self.grid.box_half_size,
     )
-    weights, _ = render.compute_alpha_weights(density, tdist, rays.directions)
-    return weights
+    return render.bounding_weights(
+      density_max, density_min, tdist, rays.directions
+    )
 
   def __call__(
     self,
@@ -529,7 +590,7 @@ class Model(nn.Module):
       tdist = self._sample(key, rays, tdist, weights, num_samples)
       is_coarse = level < len(self.num_samples) - 1
       if is_coarse and self.proposal is not None:
-        weights = self._proposal_weights(tdist, rays)
+        weights = self._proposal_weights(tdist, rays, profile)
         outputs.append({'weights': weights, 'tdist': tdist})
         continue
       grid_key = None

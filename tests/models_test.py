@@ -19,6 +19,7 @@ from nerfocus_jax import configs
 from nerfocus_jax import datasets
 from nerfocus_jax import grid
 from nerfocus_jax import models
+from nerfocus_jax import stepfun
 from nerfocus_jax import train_utils
 from nerfocus_jax import utils
 
@@ -465,3 +466,198 @@ def test_a_proposal_grid_needs_the_grid_field(debug_config):
   dataset = datasets.load_dataset('test', config)
   with pytest.raises(ValueError, match="needs Model.encoding = 'grid'"):
     train_utils.create_train_state(jax.random.PRNGKey(0), dataset, config)
+
+
+def _softplus(x):
+  return np.logaddexp(0.0, x)
+
+
+def _proposal_table(res, background, blobs):
+  """A proposal table of raw values: background, and {(x, y, z) vertex:
+  raw value} (dense_indices' order)."""
+  table = np.full(((res + 1) ** 3, 1), background, np.float32)
+  for (i, j, k), value in blobs.items():
+    table[i + (res + 1) * (j + (res + 1) * k), 0] = value
+  return jnp.asarray(table)
+
+
+def _disk_density_range(table, res, bias, centres, radius, num=33):
+  """float64 max and min over the disk of radius (world units) normal to z
+  about each centre [N, 3] of the box [-1, 1]^3's trilinear density."""
+  raw = np.asarray(table, np.float64).reshape((res + 1,) * 3)  # [z, y, x]
+  rho = np.linspace(0.0, radius, num)[:, None]
+  theta = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)[None]
+  offsets = np.stack(
+    [rho * np.cos(theta), rho * np.sin(theta), 0 * rho * theta], -1
+  ).reshape(-1, 3)
+  x = (centres[:, None] + offsets + 1.0) / 2.0  # [N, K, 3] unit box
+  inside = np.all((x >= 0) & (x <= 1), axis=-1)
+  pos = np.clip(x, 0, 1) * res
+  base = np.clip(np.floor(pos), 0, res - 1).astype(int)
+  frac = pos - base
+  value = np.zeros(x.shape[:-1])
+  for corner in np.ndindex(2, 2, 2):
+    w = np.prod(np.where(corner, frac, 1 - frac), axis=-1)
+    i, j, k = (base + corner).transpose(2, 0, 1)
+    value += w * raw[k, j, i]
+  density = _softplus(value + bias) * inside
+  return density.max(axis=-1), density.min(axis=-1)
+
+
+def test_proposal_bounds_the_density_over_a_wide_cone_s_cross_section():
+  """ProposalGrid with one dense vertex (a blob) 10 cells beside a ray:
+  for cones under a cell wide it reads the axis as cone_levels = 0 does;
+  every wider cone's max is >= and its min <= the float64 brute-force
+  density over its cross-section's disk; a cone as wide as the blob's
+  distance plus a cell reads the blob's full density at its depth (the
+  axis read, cone_levels 0, reads empty space there); a cone whose level
+  reaches short of the blob reads empty space."""
+  res, bias = 32, -1.0
+  cell = 2.0 / res
+  blob = 6.0
+  table = _proposal_table(res, -8.0, {(16, 16, 16): blob})
+  d = 10 * cell
+  z = np.linspace(-0.9, 0.9, 61)
+  points = np.stack([np.full_like(z, d), 0 * z, z], -1)
+  empty = _softplus(-8.0 + bias)
+
+  def read(radius, cone_levels):
+    module = models.ProposalGrid(resolution=res, cone_levels=cone_levels)
+    out = module.apply(
+      {'params': {'table': table}},
+      jnp.asarray(points, jnp.float32),
+      jnp.full(z.shape, radius, jnp.float32),
+      jnp.zeros(3),
+      1.0,
+    )
+    return tuple(np.asarray(v, np.float64) for v in out)
+
+  axis, _ = read(0.0, 0)
+  np.testing.assert_allclose(axis, empty, rtol=1e-5)
+  for cells in (0.0, 0.5, 0.99):
+    for v in read(cells * cell, 4):
+      np.testing.assert_array_equal(v, read(cells * cell, 0)[0])
+  for cells in (1.0, 2.0, 3.0):
+    # Level 1: it reads nothing farther than (cover + 2) 2 cells, plus the
+    # blob's own cell, from the axis.
+    assert (grid.MAX_PYRAMID_COVER + 2) * 2 + 1 < 10
+    high, low = read(cells * cell, 4)
+    np.testing.assert_allclose(high, empty, rtol=1e-5)
+  for cells in (1.0, 3.0, 7.0, 9.0, 10.0, 11.0, 13.0):
+    high, low = read(cells * cell, 4)
+    ref_max, ref_min = _disk_density_range(
+      table, res, bias, points, cells * cell
+    )
+    assert np.all(high >= ref_max * (1 - 1e-5))
+    assert np.all(low <= ref_min * (1 + 1e-5) + 1e-12)
+  at_blob = np.argmin(np.abs(z))
+  high, _ = read(11 * cell, 4)
+  assert high[at_blob] >= _softplus(blob + bias) * (1 - 1e-5)
+  axis_wide, _ = read(11 * cell, 0)
+  np.testing.assert_allclose(axis_wide[at_blob], empty, rtol=1e-5)
+
+
+def _blob_model(debug_config, cone_levels):
+  """A proposal-grid Model on the box [-1, 1]^3 (32^3 proposal), with
+  64 + 32 samples, and its variables."""
+  config = debug_config(
+    "Model.encoding = 'grid'",
+    "Model.coarse_field = 'proposal_grid'",
+    'Model.num_samples = (64, 32)',
+    'Grid.scene_sized = False',
+    'Grid.box_half_size = 1.0',
+    'Grid.num_levels = 2',
+    'Grid.min_resolution = 4',
+    'Grid.max_resolution = 8',
+    'Grid.log2_table_size = 10',
+    'MLP.net_depth = 1',
+    'ProposalGrid.resolution = 32',
+    f'ProposalGrid.cone_levels = {cone_levels}',
+  )
+  return models.construct_model(jax.random.PRNGKey(0), _lens_rays(0.0), config)
+
+
+def _lens_rays(aperture, d=0.3, n=1):
+  """n rays along +z at x = d from z = -3 (t is depth; the box's centre at
+  t = 3), near 1, far 5, focused at 1.5 with this aperture."""
+
+  def column(*v):
+    return jnp.tile(jnp.asarray([v], jnp.float32), (n, 1))
+
+  return utils.Rays(
+    origins=column(d, 0.0, -3.0),
+    directions=column(0.0, 0.0, 1.0),
+    viewdirs=column(0.0, 0.0, 1.0),
+    radii=column(1e-3),
+    near=column(1.0),
+    far=column(5.0),
+    aperture=column(aperture),
+    focus_dist=column(1.5),
+    ndc_near=column(0.0),
+    ndc_focal=column(0.0),
+  )
+
+
+def test_a_wide_cone_s_fine_samples_reach_a_blob_beside_its_axis(
+  debug_config,
+):
+  """Never skips a frustum a wide cone still reads: an opaque blob at
+  t = 3, 0.3 (4.8 proposal cells) beside a ray whose axis meets another
+  opaque blob at t = 3.75. The pinhole ray's fine samples go to the second
+  blob and leave the first one's interval [3 - 2 cells, 3 + 2 cells]
+  without a fine interval; through a lens whose composite cone has a
+  radius of 0.4 at t = 3, some fine intervals lie in it. The axis-only
+  read (cone_levels 0) skips it for the wide cone too."""
+  blobs = {(16, 16, 16): 30.0, (21, 16, 28): 30.0}
+  cell = 2.0 / 32
+  t_blob = 3.0
+
+  def intervals_at_blob(cone_levels, aperture):
+    model, variables = _blob_model(debug_config, cone_levels)
+    params = dict(variables['params'])
+    params['proposal'] = {'table': _proposal_table(32, -10.0, blobs)}
+    outs = model.apply(
+      {'params': params}, None, _lens_rays(aperture), jnp.ones((1, 1))
+    )
+    t = np.asarray(outs[-1]['tdist'][0])
+    return np.sum((t[:-1] >= t_blob - 2 * cell) & (t[1:] <= t_blob + 2 * cell))
+
+  # The composite radius at t = 3: 0.8 * 1.5 / 3 = 0.4 > 0.3 + a cell.
+  assert intervals_at_blob(4, 0.8) >= 1
+  assert intervals_at_blob(4, 0.0) == 0
+  assert intervals_at_blob(0, 0.8) == 0
+
+
+def test_proposal_loss_gradients_are_finite_for_wide_cones(debug_config):
+  """The interlevel loss's gradient with respect to the proposal table is
+  finite and non-zero through the pyramids, for wide cones on a random
+  table and on a constant one (every window tied), both nearly empty so
+  the field's weights exceed the proposal's."""
+  model, variables = _blob_model(debug_config, 4)
+  rays = _lens_rays(0.8, n=8)
+  rays = rays.replace(
+    origins=rays.origins.at[:, 0].set(jnp.linspace(-0.6, 0.6, 8))
+  )
+  params = dict(variables['params'])
+
+  def loss(table):
+    outs = model.apply(
+      {'params': {**params, 'proposal': {'table': table}}},
+      jax.random.PRNGKey(1),
+      rays,
+      jnp.ones((1, 1)),
+    )
+    fine = outs[-1]
+    return stepfun.lossfun_outer(
+      fine['tdist'], fine['weights'], outs[0]['tdist'], outs[0]['weights']
+    )
+
+  rng = np.random.default_rng(0)
+  shape = params['proposal']['table'].shape
+  for table in (
+    jnp.full(shape, -6.0),
+    jnp.asarray(rng.normal(size=shape) - 6, jnp.float32),
+  ):
+    value, g = jax.value_and_grad(loss)(table)
+    assert float(value) > 0 and np.all(np.isfinite(g))
+    assert np.abs(np.asarray(g)).max() > 0
