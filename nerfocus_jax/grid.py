@@ -338,62 +338,87 @@ def encode(
 MAX_PYRAMID_COVER = 2
 
 
-def _max_pool_2x(values: jax.Array, half_window: int) -> jax.Array:
-  """Every other vertex's max over the vertices within half_window of it.
+def _max_along(
+  values: jax.Array, index: jax.Array, axis: int, half_window: int, stride
+) -> tuple[jax.Array, jax.Array]:
+  """Every stride-th vertex's max over half_window vertices each side.
 
   Args:
-    values: [a + 1, b + 1, c + 1, F] vertex values.
-    half_window: the window's half side, in vertices (inf norm).
+    values: [..., c + 1, ...] vertex values along axis.
+    index: the same shape: what to carry from each max's argmax.
+    axis: the axis to pool.
+    half_window: the window's half width, in vertices.
+    stride: 1 or 2.
 
   Returns:
-    [ceil(a / 2) + 1, ceil(b / 2) + 1, ceil(c / 2) + 1, F]: at vertex v the
-    max of values[j] over |j - 2 v|_inf <= half_window, per feature.
+    The maxima and their argmax's index, [..., ceil(c / stride) + 1, ...]
+    each; ties go to the first vertex.
   """
-  # Separable: a max over a cube is a max along each axis in turn. The pad
-  # is -inf (reduce_window's init), so it never wins a window; an odd
-  # number of cells pads the far side by one vertex more, so the coarse
-  # lattice still spans the fine one.
-  for axis in range(3):
-    cells = values.shape[axis] - 1
-    coarse = -(-cells // 2)
-    window, strides, padding = [1] * 4, [1] * 4, [(0, 0)] * 4
-    window[axis], strides[axis] = 2 * half_window + 1, 2
-    padding[axis] = (half_window, half_window + 2 * coarse - cells)
-    values = jax.lax.reduce_window(
-      values, -jnp.inf, jax.lax.max, window, strides, padding
-    )
-  return values
+  cells = values.shape[axis] - 1
+  out = -(-cells // stride)
+  # The pad is -inf, so it never wins; with stride 2 and an odd number of
+  # cells the far side gets one vertex more, so the output spans the input.
+  pad = [(0, 0)] * values.ndim
+  pad[axis] = (half_window, half_window + stride * out - cells)
+  values = jnp.pad(values, pad, constant_values=-jnp.inf)
+  index = jnp.pad(index, pad)
+  best, best_index = None, None
+  # Strided slices and selects that carry the argmax, so a read's gradient
+  # is a gather's: XLA's CPU backend runs the gradient of a max
+  # reduce_window (select_and_scatter) far slower (docs/experiments.md).
+  for k in range(2 * half_window + 1):
+    window = [slice(None)] * values.ndim
+    window[axis] = slice(k, k + stride * out + 1, stride)
+    v, i = values[tuple(window)], index[tuple(window)]
+    if best is None:
+      best, best_index = v, i
+    else:
+      take = v > best
+      best = jnp.where(take, v, best)
+      best_index = jnp.where(take, i, best_index)
+  return best, best_index
 
 
 def max_pyramid(values: jax.Array, num_levels: int) -> tuple[jax.Array, ...]:
-  """A dense level's vertex values and its dilated, coarser copies.
+  """Where the maxima of a dense level's values over growing windows lie.
 
-  Level 0 is values itself, with cell h_0. Level L >= 1 has vertex spacing
-  h_L = 2^L h_0 and holds at vertex v the max of the level-0 values at the
-  vertices j with |j - v|_inf <= (MAX_PYRAMID_COVER + 1) h_L. A trilinear
-  read of level L at a point p is a convex combination of the 8 corners of
-  p's cell, each within h_L of p, so it is >= every level-0 value within
-  MAX_PYRAMID_COVER h_L of p, and it reads nothing farther than
-  (MAX_PYRAMID_COVER + 2) h_L. Negated values give a min pyramid. Gradients
-  pass to each window's argmax.
+  Level 0 is the dense level, with cell h_0. Level L >= 1 has vertex
+  spacing h_L = 2^L h_0; its vertex v stands for D_L(v), the max of the
+  level-0 values at the vertices j with |j - v|_inf <= (MAX_PYRAMID_COVER
+  + 1) h_L, and holds the row of the level-0 vertex where it lies. A
+  trilinear read of D_L at a point p (read_max_pyramid) is a convex
+  combination of the 8 corners of p's cell, each within h_L of p, so it is
+  >= every level-0 value within MAX_PYRAMID_COVER h_L of p, and it reads
+  nothing farther than (MAX_PYRAMID_COVER + 2) h_L.
 
   Args:
-    values: [n + 1, n + 1, n + 1, F] vertex values of a dense level,
-      indexed [z, y, x] (dense_indices' row-major order, reshaped).
+    values: [n + 1, n + 1, n + 1] vertex values of a dense level, indexed
+      [z, y, x] (dense_indices' row-major order, reshaped).
     num_levels: the levels to build above level 0 (>= 0).
 
   Returns:
-    num_levels + 1 arrays, level L [m_L + 1, m_L + 1, m_L + 1, F] with
-    m_L = ceil(n / 2^L).
+    num_levels + 1 int32 arrays of level-0 rows (no gradient), level L
+    [m_L + 1, m_L + 1, m_L + 1] with m_L = ceil(n / 2^L); level 0 is each
+    vertex's own row.
   """
-  levels = [values]
-  # Level 1 pools level 0 over (cover + 1) h_1; each later level pools its
-  # predecessor over (cover + 1) of the predecessor's spacings, which with
-  # the predecessor's own window makes (cover + 1) of its own.
-  half_window = 2 * (MAX_PYRAMID_COVER + 1)
-  for _ in range(num_levels):
-    levels.append(_max_pool_2x(levels[-1], half_window))
-    half_window = MAX_PYRAMID_COVER + 1
+  values = jax.lax.stop_gradient(values)
+  index = jnp.arange(values.size, dtype=jnp.int32).reshape(values.shape)
+  levels = [index]
+  for level in range(1, num_levels + 1):
+    # Level 1 pools the dense level over half = 2 (cover + 1) of its
+    # vertices; each later level pools its predecessor's maxima over
+    # half = cover + 1 of their spacings, which with their own windows
+    # makes (cover + 1) h_L. Per axis in two passes: +-a about every other
+    # vertex, then +-b of those (a + 2 b = half; a >= 1 leaves no vertex
+    # out). The strided passes go first, so the others run on the coarse
+    # lattice.
+    half = (MAX_PYRAMID_COVER + 1) * (2 if level == 1 else 1)
+    a = 2 - half % 2
+    for axis in range(3):
+      values, index = _max_along(values, index, axis, a, 2)
+    for axis in range(3):
+      values, index = _max_along(values, index, axis, (half - a) // 2, 1)
+    levels.append(index)
   return tuple(levels)
 
 
@@ -417,36 +442,48 @@ def max_pyramid_level(radii: jax.Array, num_levels: int) -> jax.Array:
 
 
 def read_max_pyramid(
-  levels: tuple[jax.Array, ...], x: jax.Array, level: jax.Array
+  table: jax.Array,
+  pyramid: tuple[jax.Array, ...],
+  x: jax.Array,
+  level: jax.Array,
 ) -> jax.Array:
   """Trilinear read of each point at its own level of a max pyramid.
 
-  Level 0 reads as interpolate does on a dense level.
+  Each corner reads the table at its maximum's row, so gradients reach the
+  argmax. Level 0 reads as interpolate does on a dense level.
 
   Args:
-    levels: max_pyramid's arrays.
+    table: [(n + 1)^3, F] the dense level's rows.
+    pyramid: max_pyramid's arrays.
     x: [..., 3] points in unit box coordinates, in [0, 1].
     level: [...] int32 level of each point.
 
   Returns:
     [..., F] the interpolated values.
   """
-  cells = levels[0].shape[0] - 1
-  res = np.array([v.shape[0] - 1 for v in levels], np.int32)
-  rows = [v.size // v.shape[-1] for v in levels]
-  offsets = np.cumsum([0] + rows[:-1]).astype(np.int32)
-  # Level L spans m_L 2^L >= n level-0 cells: a point's coordinate in it.
-  fraction = np.array(
-    [cells / (2**i * m) for i, m in enumerate(res)], np.float32
-  )
-  table = jnp.concatenate([v.reshape(-1, v.shape[-1]) for v in levels])
-  level = level[..., None]
-  idx, w = level_corners(
-    x * jnp.asarray(fraction)[level],
-    jnp.asarray(res)[level],
-    1,
-    jnp.asarray(offsets)[level],
-    True,
-  )
-  values = table.at[idx].get(mode='promise_in_bounds')  # [..., 8, F]
-  return jnp.einsum('...c,...cf->...f', w, values)
+  cells = pyramid[0].shape[0] - 1
+  res = np.array([v.shape[0] - 1 for v in pyramid], np.int32)
+  offsets = np.cumsum([0] + [v.size for v in pyramid[:-1]]).astype(np.int32)
+  rows = jnp.concatenate([v.reshape(-1) for v in pyramid])
+  # A point's coordinate in level L's cells of 2^L level-0 cells.
+  scale = jnp.asarray(cells / 2.0 ** np.arange(len(pyramid)), jnp.float32)
+  pos = x * scale[level][..., None]
+  level_res = jnp.asarray(res)[level]
+  base = jnp.clip(jnp.floor(pos), 0, level_res[..., None] - 1)
+  frac = pos - base
+  base = base.astype(jnp.int32)
+  level_offset = jnp.asarray(offsets)[level]
+
+  def corner(total, offset):
+    # The corner's maximum's row, then its value. A scan over the corners
+    # keeps XLA from fusing the pyramid's last pooling passes into the
+    # gathers, where it recomputes them for every read (docs/experiments.md).
+    idx = dense_indices(base + offset, level_res) + level_offset
+    row = rows.at[idx].get(mode='promise_in_bounds')
+    value = table.at[row].get(mode='promise_in_bounds')  # [..., F]
+    w = jnp.prod(jnp.where(offset > 0, frac, 1 - frac), axis=-1)
+    return total + w[..., None] * value, None
+
+  zeros = jnp.zeros(x.shape[:-1] + table.shape[-1:], table.dtype)
+  total, _ = jax.lax.scan(corner, zeros, jnp.asarray(_CORNERS))
+  return total

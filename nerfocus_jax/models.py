@@ -290,12 +290,15 @@ class ProposalGrid(nn.Module):
 
   A wide cone reads the field off its axis, up to its radius. So that the
   proposal never skips a frustum such a cone still reads, a point whose
-  cone is at least a cell wide reads max and min pyramids of the table
+  cone is at least a cell wide reads a max pyramid of the table
   (grid.max_pyramid) at the level that covers its cross-section
-  (grid.max_pyramid_level): bounds on the table's density anywhere within
-  the cone's radius of the point, which render.bounding_weights turns into
-  weights no smaller than those of any density between them. The pyramid
-  dilates along the ray as much as across it.
+  (grid.max_pyramid_level): an upper bound on the table's density within
+  the cone's radius of the point; its lower bound is 0. The weights take
+  alpha from the upper bound and transmittance from the lower
+  (render.bounding_weights), so no density between the bounds gives a
+  frustum more weight than the proposal does: nothing in front of a wide
+  cone's frustum hides it. The pyramid dilates along the ray as much as
+  across it.
 
   Attributes:
     resolution: cells per box side.
@@ -339,9 +342,10 @@ class ProposalGrid(nn.Module):
       box_half_size: the box's half side.
 
     Returns:
-      The density's max and min over the cross-section, [...] each: 0
-      where it misses the box (max) or leaves it (min); both the density
-      at the point for a cone under a cell wide, or with cone_levels 0.
+      Upper and lower bounds [...] on the density over the cross-section:
+      for a cone under a cell wide, or with cone_levels 0, both the
+      density at the point (0 outside the box); for a wider one the max
+      pyramid's read (0 where the cross-section misses the box) and 0.
     """
     side = 2 * box_half_size
     x = (points - (box_center - box_half_size)) / side
@@ -353,22 +357,19 @@ class ProposalGrid(nn.Module):
     level = grid.max_pyramid_level(
       radii / side * self.resolution, self.cone_levels
     )
-    # The raw values are pooled (max commutes with the monotone softplus);
-    # the negated ones give the min in the same gather.
-    values = self.table.reshape((self.resolution + 1,) * 3 + (1,))
-    levels = grid.max_pyramid(
-      jnp.concatenate([values, -values], axis=-1), self.cone_levels
+    # The raw values are pooled: max commutes with the monotone softplus.
+    pyramid = grid.max_pyramid(
+      self.table.reshape((self.resolution + 1,) * 3), self.cone_levels
     )
     clipped = jnp.clip(x, 0.0, 1.0)
-    raw = grid.read_max_pyramid(levels, clipped, level)
+    raw = grid.read_max_pyramid(self.table, pyramid, clipped, level)[..., 0]
     # A cross-section that reaches into the box is read at the box point
     # nearest its centre, no farther from any of its points in the box.
-    reach = jnp.where(level > 0, radii / side, 0.0)[..., None]
+    wide = level > 0
+    reach = jnp.where(wide, radii / side, 0.0)[..., None]
     meets = jnp.all(jnp.abs(x - clipped) <= reach, axis=-1)
-    within = jnp.all((x >= reach) & (x <= 1 - reach), axis=-1)
-    density_max = nn.softplus(raw[..., 0] + self.density_bias) * meets
-    density_min = nn.softplus(self.density_bias - raw[..., 1]) * within
-    return density_max, density_min
+    density = nn.softplus(raw + self.density_bias) * meets
+    return density, jnp.where(wide, 0.0, density)
 
 
 @gin.configurable

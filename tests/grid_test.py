@@ -388,36 +388,32 @@ def _vertex_positions(n):
 def test_max_pyramid_reads_bound_the_values_within_their_cover(cells):
   """Level L >= 1 read at p is >= every level-0 value within
   MAX_PYRAMID_COVER 2^L cells of p and <= the max within (cover + 2) 2^L
-  (float64 brute force over the vertices, both features); level 0 reads
-  as interpolate on a dense level; odd resolutions too."""
+  (float64 brute force over the vertices); level 0 reads as interpolate
+  on a dense level; odd resolutions too."""
   rng = np.random.default_rng(cells)
-  values = rng.normal(size=(cells + 1,) * 3 + (2,)).astype(np.float32)
+  values = rng.normal(size=(cells + 1,) * 3).astype(np.float32)
+  table = jnp.asarray(values.reshape(-1, 1))
   num_levels = 3
-  levels = grid.max_pyramid(jnp.asarray(values), num_levels)
-  assert [v.shape[0] for v in levels] == [
+  pyramid = grid.max_pyramid(jnp.asarray(values), num_levels)
+  assert [v.shape[0] for v in pyramid] == [
     -(-cells // 2**i) + 1 for i in range(num_levels + 1)
   ]
-  x = rng.uniform(size=(400, 3))
+  x = jnp.asarray(rng.uniform(size=(400, 3)), jnp.float32)
   level = rng.integers(1, num_levels + 1, 400)
   got = np.asarray(
-    grid.read_max_pyramid(
-      levels, jnp.asarray(x, jnp.float32), jnp.asarray(level, jnp.int32)
-    )
-  )
+    grid.read_max_pyramid(table, pyramid, x, jnp.asarray(level, jnp.int32))
+  )[:, 0]
   vertices = _vertex_positions(cells)
-  flat = values.reshape(-1, 2).astype(np.float64)
+  flat = values.reshape(-1).astype(np.float64)
   cover = grid.MAX_PYRAMID_COVER
-  for p, lvl, out in zip(x * cells, level, got, strict=True):
+  for p, lvl, out in zip(np.asarray(x) * cells, level, got, strict=True):
     dist = np.abs(vertices - p).max(axis=-1)
-    lower = flat[dist <= cover * 2**lvl].max(axis=0)
-    upper = flat[dist <= (cover + 2) * 2**lvl].max(axis=0)
-    assert np.all(out >= lower - 1e-6) and np.all(out <= upper + 1e-6)
-  layout = grid.make_layout(1, 14, 2, cells, cells)
-  table = jnp.asarray(values.reshape(-1, 2))
-  zero = jnp.zeros(400, jnp.int32)
+    assert out >= flat[dist <= cover * 2**lvl].max() - 1e-6
+    assert out <= flat[dist <= (cover + 2) * 2**lvl].max() + 1e-6
+  layout = grid.make_layout(1, 14, 1, cells, cells)
   np.testing.assert_allclose(
-    grid.read_max_pyramid(levels, jnp.asarray(x, jnp.float32), zero),
-    grid.interpolate(table, jnp.asarray(x, jnp.float32), layout)[:, 0],
+    grid.read_max_pyramid(table, pyramid, x, jnp.zeros(400, jnp.int32)),
+    grid.interpolate(table, x, layout)[:, 0],
     rtol=0,
     atol=1e-6,
   )
@@ -445,15 +441,25 @@ def test_max_pyramid_gradient_goes_to_the_windows_argmax():
   """A read's gradient is finite, sums to 1 (convex weights, one argmax a
   window) and sits on at most 8 vertices, each its window's max."""
   rng = np.random.default_rng(3)
-  values = jnp.asarray(rng.normal(size=(17, 17, 17, 1)), jnp.float32)
+  values = rng.normal(size=(17, 17, 17)).astype(np.float32)
   x = jnp.asarray([[0.37, 0.52, 0.61]], jnp.float32)
+  pyramid = grid.max_pyramid(jnp.asarray(values), 2)
 
-  def read(v):
-    levels = grid.max_pyramid(v, 2)
-    return grid.read_max_pyramid(levels, x, jnp.asarray([2])).sum()
+  def read(table):
+    return grid.read_max_pyramid(table, pyramid, x, jnp.asarray([2])).sum()
 
-  g = np.asarray(jax.grad(read)(values))
+  g = np.asarray(jax.grad(read)(jnp.asarray(values.reshape(-1, 1))))[:, 0]
   assert np.all(np.isfinite(g))
   np.testing.assert_allclose(g.sum(), 1.0, rtol=1e-5)
   assert 1 <= np.count_nonzero(g) <= 8
-  assert np.all(np.asarray(values)[g != 0] > 1.0)
+  # The level-2 corners of the point's cell (spacing 4 cells), and the
+  # window of (cover + 1) 4 cells each corner's value is the max over.
+  base = np.floor(np.asarray(x[0]) * 16 / 4)
+  corners = 4 * (base + np.asarray(list(np.ndindex(2, 2, 2))))
+  vertices = _vertex_positions(16)
+  flat = values.reshape(-1)
+  maxima = []
+  for c in corners:
+    window = np.abs(vertices - c).max(-1) <= (grid.MAX_PYRAMID_COVER + 1) * 4
+    maxima.append(np.flatnonzero(window)[np.argmax(flat[window])])
+  assert set(np.flatnonzero(g)) <= set(maxima)

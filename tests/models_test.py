@@ -507,11 +507,12 @@ def _disk_density_range(table, res, bias, centres, radius, num=33):
 def test_proposal_bounds_the_density_over_a_wide_cone_s_cross_section():
   """ProposalGrid with one dense vertex (a blob) 10 cells beside a ray:
   for cones under a cell wide it reads the axis as cone_levels = 0 does;
-  every wider cone's max is >= and its min <= the float64 brute-force
-  density over its cross-section's disk; a cone as wide as the blob's
-  distance plus a cell reads the blob's full density at its depth (the
-  axis read, cone_levels 0, reads empty space there); a cone whose level
-  reaches short of the blob reads empty space."""
+  every wider cone's upper bound is >= the max and its lower bound <= the
+  min of the float64 brute-force density over its cross-section's disk;
+  a cone as wide as the blob's distance plus a cell reads the blob's full
+  density at its depth (the axis read, cone_levels 0, reads empty space
+  there); a cone whose level reaches short of the blob reads empty
+  space."""
   res, bias = 32, -1.0
   cell = 2.0 / res
   blob = 6.0
