@@ -103,6 +103,10 @@ CONFIGS = {
   'grid_nyquist': DEFAULT.plus(_gin('fields/grid_nyquist.gin')),
   # The coarse pass a density-only proposal grid (Model.coarse_field).
   'grid_proposal': DEFAULT.plus(_gin('fields/grid_proposal.gin')),
+  # The proposal's density bounded over a wide cone's cross-section.
+  'grid_proposal_cone': DEFAULT.plus(
+    _gin('fields/grid_proposal.gin'), _gin('fields/grid_proposal_cone.gin')
+  ),
   'ipe': IPE,
   'ipe_anneal': IPE.plus(ANNEAL),
   # mip-NeRF: the IPE MLP without P-training.

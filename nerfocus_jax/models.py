@@ -310,7 +310,7 @@ class ProposalGrid(nn.Module):
 
   resolution: int = 64
   density_bias: float = -1.0
-  cone_levels: int = 4
+  cone_levels: int = 0
 
   def setup(self):
     """Creates the table, one dense level of (resolution + 1)^3 rows."""
