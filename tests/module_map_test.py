@@ -19,6 +19,7 @@ MODULE_ORDER = (
   'cones',
   'render',
   'camera_utils',
+  'pose_align',
   'image',
   'lpips',
   'vis',
