@@ -34,15 +34,16 @@ setuptools.setup(
       'scikit-image>=0.21',
       'hypothesis>=6.0',
       'ruff>=0.6',
-      # The COLMAP loader's tests run in CI.
-      'pycolmap>=3.11',
+      # The COLMAP loader's and tools/process_photos.py's tests run in CI.
+      'pycolmap>=4.0',
       # The viewer's headless browser test (skips without Chromium).
       'selenium>=4.20',
     ],
     'bench': ['matplotlib>=3.7'],
     # The COLMAP loader (Config.dataset_loader = 'colmap') reads models
-    # through pycolmap, COLMAP's official bindings.
-    'colmap': ['pycolmap>=3.11'],
+    # through pycolmap, COLMAP's official bindings (from 3.11 on);
+    # tools/process_photos.py makes them with its 4.0 API.
+    'colmap': ['pycolmap>=4.0'],
     # Blender pins numpy<2 while jax needs numpy>=2: install this extra in
     # its own virtual environment (see README.md, 'Scenes').
     'scenes': ['bpy>=4.2', 'OpenEXR>=3.2', 'pillow>=10'],
