@@ -50,7 +50,6 @@ def _grid_speed(checkout, configs, data_dir, repeats, blocks) -> list[dict]:
       f'--configs={configs}',
       f'--data_dir={data_dir}',
       f'--out={out}',
-      '--name=round',
     ]
     env = {**os.environ, 'JAX_PLATFORMS': 'cpu'}
     subprocess.run(command, cwd=checkout, env=env, check=True)
