@@ -202,6 +202,48 @@ def make_lpips_fn(image_hw):
   return (lambda rgb, target: fn(lpips_params, rgb, target, net=net)), None
 
 
+def score_defocus(
+  render_fn, params, defocus, config, eval_dir, step, mesh, lpips_fn, photo
+) -> dict:
+  """Renders and scores every defocus ground-truth frame through its lens.
+
+  Prints the frames' table and returns metrics.json's 'defocus' entry: the
+  summary, each frame with its lens (in scene units, and photographic ones
+  where the scene's scale is known), and the sub-aperture count.
+  """
+  num_sub = config.render_subapertures
+  desc = 'defocus' if num_sub == 1 else f'defocus ({num_sub} sub-apertures)'
+  per_frame = score_images(
+    render_fn,
+    params,
+    defocus.rays,
+    defocus.images,
+    defocus.names,
+    config,
+    os.path.join(eval_dir, f'step_{step}_defocus'),
+    desc,
+    mesh,
+    num_sub,
+    lpips_fn=lpips_fn,
+  )
+  for r, aperture, focus in zip(
+    per_frame, defocus.apertures_file, defocus.focus_dists_file, strict=True
+  ):
+    r['aperture'] = float(aperture)
+    r['focus_distance'] = float(focus)
+  lens_keys = ('aperture', 'focus_distance')
+  if photo.has_scale:
+    add_photographic_lens(per_frame, photo)
+    lens_keys += ('fstop', 'focus_distance_m')
+  out = summarise(per_frame)
+  out['subapertures'] = num_sub
+  if photo.has_scale:
+    out['focal_length_mm'] = photo.focal_length_mm
+    out['units_per_metre'] = photo.units_per_metre
+  print_table('defocus ground truth', per_frame, lens_keys)
+  return out
+
+
 @cli.exit_on_user_error('eval.py')
 def main(argv):
   """Renders the test split (and the defocus GT) and writes metrics.json."""
@@ -254,36 +296,9 @@ def main(argv):
   print_table(f'test split at A = 0, step {step}', per_image)
 
   if defocus is not None:
-    num_sub = config.render_subapertures
-    desc = 'defocus' if num_sub == 1 else f'defocus ({num_sub} sub-apertures)'
-    per_frame = score_images(
-      render_fn,
-      params,
-      defocus.rays,
-      defocus.images,
-      defocus.names,
-      config,
-      os.path.join(eval_dir, f'step_{step}_defocus'),
-      desc,
-      mesh,
-      num_sub,
-      lpips_fn=lpips_fn,
+    metrics['defocus'] = score_defocus(
+      render_fn, params, defocus, config, eval_dir, step, mesh, lpips_fn, photo
     )
-    for r, aperture, focus in zip(
-      per_frame, defocus.apertures_file, defocus.focus_dists_file, strict=True
-    ):
-      r['aperture'] = float(aperture)
-      r['focus_distance'] = float(focus)
-    lens_keys = ('aperture', 'focus_distance')
-    if photo.has_scale:
-      add_photographic_lens(per_frame, photo)
-      lens_keys += ('fstop', 'focus_distance_m')
-    metrics['defocus'] = summarise(per_frame)
-    metrics['defocus']['subapertures'] = num_sub
-    if photo.has_scale:
-      metrics['defocus']['focal_length_mm'] = photo.focal_length_mm
-      metrics['defocus']['units_per_metre'] = photo.units_per_metre
-    print_table('defocus ground truth', per_frame, lens_keys)
 
   path = os.path.join(eval_dir, 'metrics.json')
   if jax.process_index() == 0:

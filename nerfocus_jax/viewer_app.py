@@ -171,27 +171,56 @@ class ViewerApp:
     camera.look_at = c2w[:, 3] - c2w[:, 2] * self.look_distance
     camera.up = c2w[:, 1]
 
-  def _build_gui(self, aperture: float, focus: float, lo: float, hi: float):
-    gui = self.server.gui
+  def _focal_controls(self, aperture: float) -> tuple:
+    """The focal-length control's value, label, step and hints.
+
+    Scene units without a scale, photographic (mm) with one.
+
+    Returns:
+      (focal_length, label, step, focal_hint, fstop_hint).
+    """
     if self.photo is None:
       focal_length = max(2.0 * aperture, 1e-3)
-      focal_label, focal_step = 'focal length', _nice(focal_length / 100)
-      focal_hint = 'Lens focal length f, scene units (f-number mode).'
-      fstop_hint = 'N = f / A (with the focal length below).'
-    else:
-      focal_length, focal_label, focal_step = (
-        self.photo.focal_length_mm,
-        'focal length (mm)',
-        0.1,
+      return (
+        focal_length,
+        'focal length',
+        _nice(focal_length / 100),
+        'Lens focal length f, scene units (f-number mode).',
+        'N = f / A (with the focal length below).',
       )
-      focal_hint = (
-        'Lens focal length, mm (f-number mode; default from '
-        f'{self.photo.focal_length_source}).'
+    return (
+      self.photo.focal_length_mm,
+      'focal length (mm)',
+      0.1,
+      'Lens focal length, mm (f-number mode; default from '
+      f'{self.photo.focal_length_source}).',
+      'N of a thin lens of the focal length below focused at the focus '
+      'distance: A = (f / N) s / (s - f).',
+    )
+
+  def _build_view_folder(self):
+    """The View folder: depth map, resolution, test pose."""
+    gui = self.server.gui
+    with gui.add_folder('View'):
+      self.gui_depth = gui.add_checkbox('depth map', initial_value=False)
+      self.gui_resolution = gui.add_dropdown(
+        'resolution',
+        tuple(str(h) for h in self.heights),
+        initial_value=str(self.full_height),
+        hint='Image height of the finest render, pixels.',
       )
-      fstop_hint = (
-        'N of a thin lens of the focal length below focused at the focus '
-        'distance: A = (f / N) s / (s - f).'
+      self.gui_pose = gui.add_dropdown(
+        'test pose',
+        tuple(str(i) for i in range(self.dataset.size)),
+        initial_value='0',
+        hint='Jump to a test camera.',
       )
+
+  def _build_gui(self, aperture: float, focus: float, lo: float, hi: float):
+    gui = self.server.gui
+    focal_length, focal_label, focal_step, focal_hint, fstop_hint = (
+      self._focal_controls(aperture)
+    )
     with gui.add_folder('Lens'):
       self.gui_mode = gui.add_dropdown(
         'aperture as',
@@ -246,20 +275,7 @@ class ViewerApp:
         initial_value=True,
         hint='Click the image: focus at the rendered depth of that pixel.',
       )
-    with gui.add_folder('View'):
-      self.gui_depth = gui.add_checkbox('depth map', initial_value=False)
-      self.gui_resolution = gui.add_dropdown(
-        'resolution',
-        tuple(str(h) for h in self.heights),
-        initial_value=str(self.full_height),
-        hint='Image height of the finest render, pixels.',
-      )
-      self.gui_pose = gui.add_dropdown(
-        'test pose',
-        tuple(str(i) for i in range(self.dataset.size)),
-        initial_value='0',
-        hint='Jump to a test camera.',
-      )
+    self._build_view_folder()
     self.gui_save = gui.add_button(
       'save', hint=f'Write the image and a keyframe under {self.save_dir}'
     )
