@@ -261,11 +261,12 @@ def test_backdrop_stays_inside_near_far_and_surrounds_the_content():
   # surface within radius 2 of the origin is inside the bounds.
   for seed in SEEDS:
     spec = scene_spec.draw_scene('blender', seed, 128, {'backdrop': True})
-    dome, ground = spec['backdrop'], spec['ground']
-    assert dome['kind'] == 'dome' and dome['location'] == [0.0, 0.0, 0.0]
-    assert scene_spec.CONTENT_RADIUS < dome['radius'] < 2.0
+    cyclorama, ground = spec['backdrop'], spec['ground']
+    assert cyclorama['kind'] == 'cyclorama'
+    assert cyclorama['location'] == [0.0, 0.0, 0.0]
+    assert scene_spec.CONTENT_RADIUS < cyclorama['radius'] < 2.0
     rim = math.hypot(ground['radius'], ground['location'][2])
-    assert dome['radius'] < rim <= scene_spec.BACKDROP_REACH + 1e-4 < 2.0
+    assert cyclorama['radius'] < rim <= scene_spec.BACKDROP_REACH + 1e-4 < 2.0
     # The ground is the floor disk's underside, or the floor plane.
     floor_z = scene_spec._floor_z(spec)
     if spec['floor']:
@@ -273,18 +274,110 @@ def test_backdrop_stays_inside_near_far_and_surrounds_the_content():
       assert ground['location'][2] == pytest.approx(bottom, abs=1e-4)
     else:
       assert ground['location'][2] == pytest.approx(floor_z, abs=1e-4)
-    for part in (dome, ground):
+    for part in (cyclorama, ground):
       assert part['material']['surface'] == 'diffuse'
+    low, high = spec['camera_arc']['elevation_deg']
+    assert 0 < low < high < 90
+    assert spec['camera_arc']['azimuth_deg'][0] < 0
+    assert spec['camera_arc']['azimuth_deg'][1] > 0
 
 
-def test_backdrop_fills_views_up_to_its_aspect():
-  # The corner ray of a view (horizontal fit, 36 mm / 50 mm) passes within
-  # the dome's radius of the origin up to MAX_BACKDROP_ASPECT.
-  tan_half = scene_spec.HALF_FOV_TAN
-  aspect = scene_spec.MAX_BACKDROP_ASPECT
-  corner = math.atan(tan_half * math.hypot(1.0, aspect))
-  closest = scene_spec.CAMERA_RADIUS * math.sin(corner)
-  assert closest < scene_spec.DOME_RADIUS * math.cos(math.pi / 48)
+def _arc_cameras(spec, num, seed):
+  """[num, 3] centres uniform in solid angle on the spec's camera arc."""
+  rng = np.random.default_rng(seed)
+  low, high = np.radians(spec['camera_arc']['elevation_deg'])
+  z = rng.uniform(np.sin(low), np.sin(high), num)
+  azimuth = rng.uniform(*np.radians(spec['camera_arc']['azimuth_deg']), num)
+  ring = np.sqrt(1.0 - z**2)
+  return scene_spec.CAMERA_RADIUS * np.stack(
+    [ring * np.cos(azimuth), ring * np.sin(azimuth), z], axis=-1
+  )
+
+
+def _view_rays(centre, width, height):
+  """[H, W, 3] unit directions of a camera at centre looking at the origin."""
+  forward = -centre / np.linalg.norm(centre)
+  right = np.cross(forward, [0.0, 0.0, 1.0])
+  right /= np.linalg.norm(right)
+  up = np.cross(right, forward)
+  half = scene_spec.HALF_FOV_TAN
+  x = np.linspace(-half, half, width)
+  y = np.linspace(-half, half, height) * height / width
+  x, y = np.meshgrid(x, y)
+  rays = forward + x[..., None] * right + y[..., None] * up
+  return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+
+
+def _sphere_hits(centre, rays, radius):
+  """Entry and exit points [H, W, 3] of rays from centre through the sphere."""
+  b = rays @ centre
+  root = np.sqrt(np.maximum(b**2 - (centre @ centre - radius**2), 0.0))
+  entry = centre + (-b - root)[..., None] * rays
+  exit_ = centre + (-b + root)[..., None] * rays
+  return entry, exit_
+
+
+def test_cyclorama_cut_keeps_only_what_cameras_see_from_inside():
+  spec = scene_spec.draw_scene('blender', 8, 160, {'backdrop': True})
+  radius = spec['backdrop']['radius']
+  cameras = _arc_cameras(spec, 66, seed=0)
+  # A point straight behind the content stays; one facing a camera goes.
+  front = radius * cameras[0] / np.linalg.norm(cameras[0])
+  keep = scene_spec.cyclorama_keep(np.stack([-front, front]), cameras)
+  np.testing.assert_array_equal(keep, [True, False])
+  for centre in cameras[:12]:
+    rays = _view_rays(centre, 40, 30)
+    entry, exit_ = _sphere_hits(centre, rays, radius)
+    # A camera's ray meets the sphere's outside at its entry point: that
+    # is never left standing, so no kept face hides the content.
+    assert not scene_spec.cyclorama_keep(entry.reshape(-1, 3), cameras).any()
+    # It leaves through the inside, kept unless a camera sees it outside.
+    inside = exit_.reshape(-1, 3)
+    assert np.all(np.einsum('nd,d->n', inside, centre) < radius**2 + 1e-6)
+
+
+def _coverage(spec, cameras, width, height, views=20):
+  """Fraction of each view's rays that end on the ground or the cyclorama.
+
+  The cyclorama is cut by every camera; the first `views` are looked through.
+  """
+  radius = spec['backdrop']['radius']
+  ground = spec['ground']
+  ground_z = ground['location'][2]
+  out = []
+  for centre in cameras[:views]:
+    rays = _view_rays(centre, width, height)
+    _, exit_ = _sphere_hits(centre, rays, radius)
+    kept = scene_spec.cyclorama_keep(exit_.reshape(-1, 3), cameras)
+    t_exit = np.linalg.norm(exit_ - centre, axis=-1).reshape(-1)
+    t_ground = (ground_z - centre[2]) / rays[..., 2].reshape(-1)
+    hit = centre + t_ground[:, None] * rays.reshape(-1, 3)
+    on_ground = (
+      (t_ground > 0)
+      & (t_ground < t_exit)
+      & (np.hypot(hit[:, 0], hit[:, 1]) < ground['radius'])
+    )
+    out.append(np.mean(kept | on_ground))
+  return np.array(out)
+
+
+def test_cyclorama_covers_almost_every_pixel_of_the_arcs_views():
+  # The cut leaves a gap above the rim in the top corners of the highest
+  # views: about 1 % of the pixels of a 4:3 view, fewer of a wide one.
+  for seed in (6, 8):
+    spec = scene_spec.draw_scene('blender', seed, 160, {'backdrop': True})
+    cameras = _arc_cameras(spec, 66, seed=seed)
+    cover = _coverage(spec, cameras, 80, 60)
+    assert cover.mean() > 0.985 and cover.min() > 0.9, (seed, cover)
+  # Taller views see more of the gap, and all-round cameras see it in
+  # every view: the arc is what keeps the backdrop in the picture.
+  tall = _coverage(spec, cameras, 60, 60).mean()
+  assert tall < cover.mean()
+  all_round = dict(
+    spec, camera_arc={'azimuth_deg': [-180, 180], 'elevation_deg': [8, 45]}
+  )
+  ring = _arc_cameras(all_round, 66, seed=1)
+  assert _coverage(all_round, ring, 40, 30, views=10).mean() < 0.8
 
 
 @pytest.mark.parametrize(

@@ -22,7 +22,8 @@ writes it in the layouts of docs/conventions.md:
   ``content`` in scene_info.json. The spec options ``--fine_px`` (textures
   and printed text down to 1 px), ``--labels`` (cards with printed text),
   ``--world dark|bright`` and ``--backdrop`` (object scenes: a textured
-  dome and ground inside the near/far bounds, so every pixel is opaque) add
+  cyclorama and ground inside the near/far bounds, the cameras on an arc in
+  front of it, so almost every pixel is opaque) add
   to the drawn scene and are recorded under ``content.options``
   (tools/scene_spec.py).
 * ``--height``: the image height (default: the width for object scenes,
@@ -421,7 +422,12 @@ def look_at(
 
 
 def hemisphere_poses(
-  num: int, radius: float, rng: np.random.Generator, min_elevation_deg: float
+  num: int,
+  radius: float,
+  rng: np.random.Generator,
+  min_elevation_deg: float,
+  max_elevation_deg: float = 90.0,
+  azimuth_deg: tuple[float, float] = (0.0, 360.0),
 ) -> list[np.ndarray]:
   """Random cameras on the upper hemisphere looking at the origin.
 
@@ -430,14 +436,17 @@ def hemisphere_poses(
     radius: distance from the origin.
     rng: random generator.
     min_elevation_deg: lowest elevation above the horizon.
+    max_elevation_deg: highest elevation (90: up to the zenith).
+    azimuth_deg: (low, high) azimuth range around +z, from +x.
 
   Returns:
     num [4, 4] camera-to-world matrices.
   """
-  # Uniform in solid angle between min_elevation and the zenith.
+  # Uniform in solid angle between the two elevations.
   z_low = math.sin(math.radians(min_elevation_deg))
-  heights = rng.uniform(z_low, 1.0, num)
-  azimuths = rng.uniform(0.0, 2.0 * math.pi, num)
+  z_high = math.sin(math.radians(max_elevation_deg))
+  heights = rng.uniform(z_low, z_high, num)
+  azimuths = rng.uniform(*np.radians(azimuth_deg), num)
   poses = []
   for height, azimuth in zip(heights, azimuths, strict=True):
     ring = math.sqrt(1.0 - height**2)
@@ -747,7 +756,8 @@ def _build(scene, args, samples, seed, height, transparent, demo_builder):
   if spec is None:
     demo_builder()
     return
-  scene_content.build_content(spec)
+  cameras = camera_centres(args) if 'camera_arc' in spec else None
+  scene_content.build_content(spec, cameras)
   light = spec['lighting']
   add_lighting(
     scene,
@@ -773,13 +783,33 @@ def setup_blender_scene(args: argparse.Namespace, samples: int, seed: int):
 
 
 def blender_poses(args: argparse.Namespace) -> dict[str, list[np.ndarray]]:
-  """The train/val/test poses of the object scene (fixed seed)."""
+  """The train/val/test poses of the object scene (fixed seed).
+
+  A drawn scene with a backdrop puts them on its camera_arc, in front of
+  the cyclorama; the others go all round.
+  """
   rng = np.random.default_rng(args.seed)
   counts = {'train': args.num_train, 'val': args.num_val, 'test': args.num_test}
+  spec = content_spec(args)
+  arc = (spec or {}).get('camera_arc')
+  if arc is None:
+    return {
+      split: hemisphere_poses(count, BLENDER_RADIUS, rng, 8.0)
+      for split, count in counts.items()
+    }
+  low, high = arc['elevation_deg']
   return {
-    split: hemisphere_poses(count, BLENDER_RADIUS, rng, 8.0)
+    split: hemisphere_poses(
+      count, BLENDER_RADIUS, rng, low, high, tuple(arc['azimuth_deg'])
+    )
     for split, count in counts.items()
   }
+
+
+def camera_centres(args: argparse.Namespace) -> np.ndarray:
+  """[N, 3] centres of every camera of an object scene (all splits)."""
+  poses = blender_poses(args)
+  return np.array([p[:3, 3] for split in poses.values() for p in split])
 
 
 def make_blender(args: argparse.Namespace) -> None:
@@ -1328,7 +1358,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
   aspect = args.height / args.width
   if args.backdrop and aspect > scene_spec.MAX_BACKDROP_ASPECT:
     parser.error(
-      f'--backdrop fills views up to a height of '
+      f'--backdrop covers views up to a height of '
       f'{scene_spec.MAX_BACKDROP_ASPECT} x the width, got {aspect:.3f}'
     )
   return args

@@ -110,14 +110,9 @@ SPLITS = {
   'test': ['object_8', 'object_9', 'forward_10', 'forward_11'],
 }
 # Scenes no radiance field can match, and why (splits.json 'defects'): the
-# benchmarks report their splits' means with and without them.
-DEFECTS = {
-  name: 'one-sided dome: cameras at radius 4 outside it see through its '
-  'outward face and its inward face is opaque, so each dome point is empty '
-  'for the cameras on its side and opaque for those across: view-dependent '
-  'opacity (docs/scenes.md, Known defect)'
-  for name in ('object_6', 'object_8')
-}
+# benchmarks report their splits' means with and without them. None since
+# the backdrop scenes' one-sided dome became a cyclorama (docs/scenes.md).
+DEFECTS: dict[str, str] = {}
 # How each scene differs from the others (splits.json).
 NOTES = {
   'object_1': '128 px square object scene on a floor disk, white (empty) '
@@ -128,12 +123,14 @@ NOTES = {
   'forward_4': 'Like forward_3, another seed (three glossy objects).',
   'object_5': '256 px square object scene: stripes and checkers of '
   '1-1.2 px on several surfaces and two cards of 1 px printed text.',
-  'object_6': 'Non-square (144 x 108) object scene inside a textured dome '
-  'and ground (no empty pixel, alpha 1), dark world.',
+  'object_6': 'Non-square (144 x 108) object scene before a textured '
+  'cyclorama and ground (cameras on a 60 degree arc in front of it, almost '
+  'no empty pixel), dark world.',
   'forward_7': 'Small (96 x 72) forward-facing scene, bright world, '
   '1-1.2 px textures, a card of 1 px printed text.',
-  'object_8': 'Non-square (160 x 120) object scene inside a textured dome '
-  'and ground, bright world, 1-1.2 px textures.',
+  'object_8': 'Non-square (160 x 120) object scene before a textured '
+  'cyclorama and ground (cameras on an arc), bright world, 1-1.2 px '
+  'textures.',
   'object_9': 'Small (96 px) square object scene on white, dark world, '
   '1-1.2 px textures and a card of 1 px printed text.',
   'forward_10': 'Large (256 x 192) forward-facing scene, dark world, '

@@ -6,16 +6,20 @@ size) through a colour ramp into a diffuse BSDF, or a Principled BSDF for
 glossy dielectrics and metals. Thin rods are cylinders; wires, torus knots
 and text are curves with a bevel or an extrusion. Spec options add printed
 labels (a flat text curve on a thin card), and a backdrop: a ground disk and
-a dome that camera rays see from inside only and glossy rays see too;
-diffuse and shadow rays ignore it (ray visibility), so the light is the
-world's and the sun's as without it, at no extra cost per bounce.
+a cyclorama, a sphere opaque from both sides with every face cut away that
+some camera would see from outside (scene_spec.cyclorama_keep), so the
+cameras see only its inside. Camera and glossy rays see it; diffuse and
+shadow rays ignore it (ray visibility), so the light is the world's and the
+sun's as without it, at no extra cost per bounce.
 """
 
 import math
 
+import bmesh
 import bpy
 import mathutils
 import numpy as np
+import scene_spec
 
 # The Voronoi distance below which a speckle is drawn (cells are 1 unit of
 # the scaled coordinate across): dots about 0.6 of a cell in diameter.
@@ -111,35 +115,6 @@ def make_spec_material(name: str, spec: dict) -> bpy.types.Material:
   return material
 
 
-def make_dome_material(name: str, spec: dict) -> bpy.types.Material:
-  """The spec's material on a dome seen from inside only.
-
-  Camera rays pass its outward-facing side (the near half, between the
-  cameras and the content: a transparent BSDF, which the alpha and depth
-  passes skip) and see its inward-facing side.
-
-  Args:
-    name: material name.
-    spec: a scene_spec material spec.
-
-  Returns:
-    The material.
-  """
-  material = make_spec_material(name, spec)
-  nodes = material.node_tree.nodes
-  links = material.node_tree.links
-  output = next(n for n in nodes if n.bl_idname == 'ShaderNodeOutputMaterial')
-  surface = output.inputs['Surface'].links[0].from_socket
-  transparent = nodes.new('ShaderNodeBsdfTransparent')
-  mix = nodes.new('ShaderNodeMixShader')
-  geometry = nodes.new('ShaderNodeNewGeometry')
-  links.new(geometry.outputs['Backfacing'], mix.inputs['Fac'])
-  links.new(transparent.outputs['BSDF'], mix.inputs[1])
-  links.new(surface, mix.inputs[2])
-  links.new(mix.outputs['Shader'], output.inputs['Surface'])
-  return material
-
-
 def _link(obj: bpy.types.Object) -> bpy.types.Object:
   bpy.context.scene.collection.objects.link(obj)
   return obj
@@ -229,7 +204,7 @@ def add_object(name: str, obj: dict) -> bpy.types.Object:
     return _link(bpy.data.objects.new(name, curve))
   elif kind == 'label':
     return _add_label(name, obj)
-  elif kind == 'dome':
+  elif kind == 'cyclorama':
     ops.primitive_uv_sphere_add(
       radius=obj['radius'], segments=96, ring_count=48
     )
@@ -287,8 +262,33 @@ def _place(blender_obj: bpy.types.Object, obj: dict) -> None:
     blender_obj.data.transform(mathutils.Matrix.Diagonal((sx, sy, 1.0, 1.0)))
 
 
-def build_content(spec: dict) -> None:
-  """Adds the spec's floor, wall, backdrop and objects with materials."""
+def _cut_cyclorama(blender_obj: bpy.types.Object, cameras: np.ndarray) -> None:
+  """Deletes the faces with a vertex some camera sees from outside.
+
+  The sphere is centred at the origin (scene_spec's backdrop location), so
+  its mesh coordinates are world coordinates.
+  """
+  mesh = blender_obj.data
+  points = np.array([v.co[:] for v in mesh.vertices])
+  keep = scene_spec.cyclorama_keep(points, cameras)
+  bm = bmesh.new()
+  bm.from_mesh(mesh)
+  bm.verts.ensure_lookup_table()
+  cut = [f for f in bm.faces if not all(keep[v.index] for v in f.verts)]
+  bmesh.ops.delete(bm, geom=cut, context='FACES')
+  bm.to_mesh(mesh)
+  bm.free()
+
+
+def build_content(spec: dict, cameras: np.ndarray | None = None) -> None:
+  """Adds the spec's floor, wall, backdrop and objects with materials.
+
+  Args:
+    spec: a scene_spec spec.
+    cameras: [N, 3] centres of every camera that renders the scene; needed
+      for a cyclorama backdrop, which is cut open where they would see its
+      outside.
+  """
   parts = [
     (key, spec.get(key)) for key in ('floor', 'wall', 'ground', 'backdrop')
   ]
@@ -298,15 +298,23 @@ def build_content(spec: dict) -> None:
       continue
     blender_obj = add_object(name, obj)
     _place(blender_obj, obj)
-    make = make_dome_material if obj['kind'] == 'dome' else make_spec_material
-    blender_obj.data.materials.append(make(name, obj['material']))
-    if obj['kind'] == 'dome':
-      # Only camera and glossy rays see the dome.
+    blender_obj.data.materials.append(make_spec_material(name, obj['material']))
+    if obj['kind'] == 'cyclorama':
+      if cameras is None:
+        raise ValueError('a cyclorama backdrop needs the camera centres')
+      _cut_cyclorama(blender_obj, cameras)
+      # Only camera and glossy rays see the cyclorama.
       blender_obj.visible_diffuse = False
       blender_obj.visible_shadow = False
       blender_obj.visible_transmission = False
       blender_obj.visible_volume_scatter = False
-    smooth = obj['kind'] in ('uv_sphere', 'suzanne', 'torus', 'rod', 'dome')
+    smooth = obj['kind'] in (
+      'uv_sphere',
+      'suzanne',
+      'torus',
+      'rod',
+      'cyclorama',
+    )
     if smooth and blender_obj.type == 'MESH':
       for polygon in blender_obj.data.polygons:
         polygon.use_smooth = True

@@ -104,14 +104,24 @@ WORLDS = {
   'dark': ((0.015, 0.03), (0.25, 0.4)),
   'bright': ((1.0, 1.3), (3.0, 3.8)),
 }
-# backdrop (object scenes): a textured dome seen from inside and a ground
-# disk, both within BACKDROP_REACH of the origin, so every surface keeps a
-# z-depth within CAMERA_RADIUS -/+ 2, the loader's near = 2 and far = 6.
-DOME_RADIUS = 1.95
+# backdrop (object scenes): a textured cyclorama (a sphere of
+# CYCLORAMA_RADIUS, opaque from both sides, cut open where a camera would see
+# its outside) and a ground disk, both within BACKDROP_REACH of the origin,
+# so every surface keeps a z-depth within CAMERA_RADIUS -/+ 2, the loader's
+# near = 2 and far = 6. An opaque surface seen from behind has to surround
+# the cameras, which near/far forbid, so the cameras of a backdrop scene
+# stand in front of it: azimuths within BACKDROP_AZIMUTH_DEG of +x,
+# elevations in BACKDROP_ELEVATION_DEG. On that arc the cut leaves about 1 %
+# of the pixels of a view seeing past the backdrop's rim (the top corners of
+# the highest views, tests/scene_spec_test.py).
+CYCLORAMA_RADIUS = 1.95
 BACKDROP_REACH = 1.97
-# The dome fills every view whose corner rays pass within DOME_RADIUS of the
-# origin: tan(corner angle) < tan(asin(DOME_RADIUS / CAMERA_RADIUS)), which
-# holds for heights up to MAX_BACKDROP_ASPECT times the width.
+BACKDROP_AZIMUTH_DEG = 30.0
+BACKDROP_ELEVATION_DEG = (8.0, 45.0)
+# A vertex is cut where some camera c sees the sphere's outside at it:
+# c . p > (1 - CUT_MARGIN) |p|^2 (exactly c . p > |p|^2 on the sphere).
+CUT_MARGIN = 0.02
+# Views taller than MAX_BACKDROP_ASPECT times their width see over the rim.
 MAX_BACKDROP_ASPECT = 1.15
 
 
@@ -678,7 +688,7 @@ def _apply_fine_px(spec: dict, width: int, fine_px: float) -> None:
   candidates = [
     p
     for p in scene_parts(spec)
-    if p['kind'] not in ('rod', 'wire', 'label', 'dome', 'ground')
+    if p['kind'] not in ('rod', 'wire', 'label', 'cyclorama', 'ground')
   ]
   targets = [p for p in candidates if _is_fine(p['material'])]
   others = [p for p in candidates if not _is_fine(p['material'])]
@@ -808,14 +818,14 @@ def _apply_world(spec: dict, world: str) -> None:
 
 
 def _apply_backdrop(spec: dict, width: int) -> None:
-  """Adds a textured dome and a ground disk around an object scene."""
+  """Adds a textured cyclorama, a ground disk and the cameras' arc."""
   rng = _option_rng(spec, 'backdrop')
   fx = focal_px(width)
   ground_z = _floor_z(spec) - (0.1 if spec.get('floor') else 0.0)
-  # The dome's inner side is seen 4 to 6 units away, mostly far.
+  # The cyclorama's inner side is seen 4 to 6 units away, mostly far.
   spec['backdrop'] = {
-    'kind': 'dome',
-    'radius': DOME_RADIUS,
+    'kind': 'cyclorama',
+    'radius': CYCLORAMA_RADIUS,
     'location': [0.0, 0.0, 0.0],
     'material': draw_material(rng, fx / 5.5, surface='diffuse'),
   }
@@ -825,6 +835,33 @@ def _apply_backdrop(spec: dict, width: int) -> None:
     'location': [0.0, 0.0, round(ground_z, 5)],
     'material': draw_material(rng, fx / CAMERA_RADIUS, surface='diffuse'),
   }
+  spec['camera_arc'] = {
+    'azimuth_deg': [-BACKDROP_AZIMUTH_DEG, BACKDROP_AZIMUTH_DEG],
+    'elevation_deg': list(BACKDROP_ELEVATION_DEG),
+  }
+
+
+def cyclorama_keep(
+  points: np.ndarray, cameras: np.ndarray, margin: float = CUT_MARGIN
+) -> np.ndarray:
+  """Which points of an origin-centred sphere no camera sees from outside.
+
+  A camera at c sees the outside of a sphere centred at the origin at its
+  point p iff c . p > |p|^2; cutting those points (with a margin, for the
+  mesh's flat faces) leaves a surface every camera sees from inside only, so
+  it can be opaque from both sides and still never hide the content.
+
+  Args:
+    points: [N, 3] points on the sphere (the mesh's vertices).
+    cameras: [M, 3] camera centres.
+    margin: the fraction of |p|^2 kept clear.
+
+  Returns:
+    [N] bool, True where the point stays.
+  """
+  points = np.asarray(points, np.float64)
+  reach = np.asarray(cameras, np.float64) @ points.T
+  return reach.max(axis=0) < (1.0 - margin) * np.sum(points**2, axis=-1)
 
 
 def _apply_options(spec: dict, width: int, options: dict) -> None:
@@ -864,8 +901,9 @@ def add_option_flags(parser) -> None:
   parser.add_argument(
     '--backdrop',
     action='store_true',
-    help='Spec option (object scenes): a textured dome and ground inside '
-    'the near/far bounds, so no pixel is empty (alpha 1 everywhere).',
+    help='Spec option (object scenes): a textured cyclorama and ground '
+    'inside the near/far bounds, with the cameras on an arc in front of it, '
+    'so almost no pixel is empty.',
   )
 
 
