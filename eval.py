@@ -250,6 +250,7 @@ def main(argv):
   del argv
   config = cli.setup_config(FLAGS)
   test = datasets.load_dataset('test', config)
+  cli.report_capture_frame(config, test)
   defocus = datasets.load_defocus(config) if FLAGS.defocus else None
   if FLAGS.defocus and defocus is None:
     raise datasets.DataError(

@@ -425,6 +425,7 @@ def main(argv):
     raise ValueError(f'--quality must be in [0, 10], got {FLAGS.quality}')
   config = cli.setup_config(FLAGS)
   test = datasets.load_dataset('test', config)
+  cli.report_capture_frame(config, test)
   if FLAGS.focus_pixel is not None:
     parse_focus_pixel(FLAGS.focus_pixel, test.width, test.height)
   if FLAGS.aperture is not None and FLAGS.aperture < 0:

@@ -359,6 +359,8 @@ def main(argv):
   # multi-process run process 0 holds it for all (it is the one that logs).
   lock = cli.lock_train_dir(config.train_dir) if is_main else None
   dataset, test_dataset, sharded = _load_splits(config, mesh)
+  # Before anything else is written: the frame the run is trained in.
+  cli.report_capture_frame(config, dataset, write=is_main)
   base_rng = jax.random.PRNGKey(config.seed)
   init_rng, base_rng = jax.random.split(base_rng)
   model, state, lr_fn, num_focus, num_params = _build_model(

@@ -48,6 +48,7 @@ def main(argv):
   viewer_app.check_port_free(FLAGS.port)
   config = cli.setup_config(FLAGS)
   test = datasets.load_dataset('test', config)
+  cli.report_capture_frame(config, test)
   if not 0 <= FLAGS.pose_index < test.size:
     raise ValueError(
       f'--pose_index={FLAGS.pose_index} out of range (test split has '

@@ -22,6 +22,7 @@ import jax
 from jax.experimental import multihost_utils
 import numpy as np
 
+from nerfocus_jax import capture_frame
 from nerfocus_jax import checkpoints
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
@@ -87,7 +88,8 @@ def define_lens_unit_flags():
     'units_per_metre',
     None,
     "Scene units (of the scene's files) per metre, e.g. 1 for a scene in "
-    'metres: lets lens settings be f-numbers, mm and metres.',
+    'metres: lets lens settings be f-numbers, mm and metres (default: the '
+    "capture frame's, where its scale is known).",
   )
   flags.DEFINE_float(
     'focal_length_mm',
@@ -116,7 +118,9 @@ def photo_lens(flag_values, dataset: Any) -> lens_units.PhotoLens:
       exif_focal_length_mm).
 
   Returns:
-    A PhotoLens; its units_per_metre is None without --units_per_metre.
+    A PhotoLens; its units_per_metre is --units_per_metre, else the
+    dataset's (a capture in a frame of known scale, capture_frame.py), else
+    None.
   """
   sensor_mm = flag_values.sensor_width_mm
   if sensor_mm is None or not sensor_mm > 0:
@@ -134,7 +138,11 @@ def photo_lens(flag_values, dataset: Any) -> lens_units.PhotoLens:
   return lens_units.PhotoLens(
     focal_length_mm=float(focal_mm),
     focal_length_source=source,
-    units_per_metre=flag_values.units_per_metre,
+    units_per_metre=(
+      flag_values.units_per_metre
+      if flag_values.units_per_metre is not None
+      else getattr(dataset, 'units_per_metre', None)
+    ),
   )
 
 
@@ -350,6 +358,42 @@ def configure_grid(
     file=sys.stderr,
   )
   return sizing
+
+
+def report_capture_frame(
+  config: configs.Config, dataset: Any, write: bool = False
+) -> Optional[capture_frame.CaptureFrame]:
+  """Prints a capture's world frame; train.py also records it.
+
+  The loaders put a capture (transforms.json, COLMAP) in the frame that
+  datasets.capture.resolve_frame chooses: the one recorded in
+  TRAIN_DIR/capture_frame.json where there is one. train.py writes that
+  file (write) when the run has none, so that resume, eval.py, render.py
+  and view.py load the capture in the frame it was trained in, whatever
+  their Config.capture_frame says. Nothing happens for other layouts.
+
+  Args:
+    config: the run configuration (train_dir).
+    dataset: a loaded split (its capture_frame, if any).
+    write: record the frame where the run directory has none (train.py's
+      process 0).
+
+  Returns:
+    The dataset's CaptureFrame, or None for a layout without one.
+  """
+  frame = getattr(dataset, 'capture_frame', None)
+  if frame is None:
+    return None
+  path = os.path.join(config.train_dir, capture_frame.FRAME_FILE)
+  if os.path.isfile(path):
+    source = f'read from {path}'
+  elif write:
+    utils.save_json(path, capture_frame.frame_to_dict(frame))
+    source = f'written to {path}'
+  else:
+    source = 'not recorded: no run has been trained here'
+  print(f'{frame.describe()} ({source})', file=sys.stderr)
+  return frame
 
 
 def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:

@@ -44,6 +44,19 @@ class Config:
   # transforms and COLMAP: leave out the photos the capture names but that
   # are not on disk (saying how many) instead of stopping with their names.
   skip_missing_images: bool = False
+  # transforms and COLMAP: the world frame. 'as_is': the capture's own.
+  # 'auto': centred, the cameras' mean up turned to +z, scaled by
+  # capture_scale (capture_frame.py). train.py records the frame in
+  # TRAIN_DIR/capture_frame.json and every later process of the run uses
+  # it; a run directory trained without one keeps the capture's own frame.
+  capture_frame: str = 'as_is'
+  # The capture's scale: '' (unknown: its own, arbitrary units), 'metric'
+  # (its units are metres: phone tracking, e.g. ARKit), or with 'auto' a
+  # distance with its unit ('1.2 m', '120 cm'): the median camera-to-subject
+  # distance, or the distance between the two capture_scale_cameras
+  # (indices of the capture's photos in loading order).
+  capture_scale: str = ''
+  capture_scale_cameras: tuple[int, ...] = ()
   use_ndc: bool = False  # LLFF forward-facing scenes: rays in NDC.
   near: float = 2.0  # Blender near bound (LLFF takes bounds from the data).
   far: float = 6.0  # Blender far bound.
@@ -153,6 +166,7 @@ def validate_config(config: Config):
       f'{config.dataset_loader!r}'
     )
   _validate_blur_kernels(config)
+  _validate_capture_frame(config)
   if config.cpu_devices < 0:
     raise ConfigError(
       f'Config.cpu_devices must be >= 0, got {config.cpu_devices}'
@@ -227,6 +241,35 @@ def _validate_blur_kernels(config: Config):
     raise ConfigError(
       'Config.blur_anneal_start must be in [0, 1], got '
       f'{config.blur_anneal_start}'
+    )
+
+
+def _validate_capture_frame(config: Config):
+  """Checks Config.capture_frame and the scale options' combination.
+
+  The distance's unit is checked where the capture is loaded
+  (capture_frame.parse_length_m).
+
+  Raises:
+    ConfigError: an unknown capture_frame, capture_scale_cameras not two
+      indices, or a distance given with capture_frame = 'as_is'.
+  """
+  if config.capture_frame not in ('as_is', 'auto'):
+    raise ConfigError(
+      'Config.capture_frame must be "as_is" or "auto", got '
+      f'{config.capture_frame!r}'
+    )
+  cams = tuple(config.capture_scale_cameras)
+  if cams and len(cams) != 2:
+    raise ConfigError(
+      f'Config.capture_scale_cameras must be two camera indices, got {cams}'
+    )
+  scale = str(config.capture_scale).strip().lower()
+  if config.capture_frame == 'as_is' and (cams or scale not in ('', 'metric')):
+    raise ConfigError(
+      f'Config.capture_scale = {config.capture_scale!r} scales the capture: '
+      "it needs Config.capture_frame = 'auto' (with 'as_is' only 'metric' "
+      'applies)'
     )
 
 

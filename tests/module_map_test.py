@@ -20,6 +20,7 @@ MODULE_ORDER = (
   'render',
   'camera_utils',
   'pose_align',
+  'capture_frame',
   'image',
   'lpips',
   'vis',

@@ -10,7 +10,10 @@ CaptureDataset (their base), the lookup of shipped downsampled copies
 the camera and turned by the EXIF orientation where the poses were computed
 on the turned photo (load_capture_image, exif.py), scene bounds from
 sparse points or from the cameras alone (scene_bounds) and the render path,
-an orbit or the LLFF spiral (capture_render_path). What every layout
+an orbit or the LLFF spiral (capture_render_path), after the poses and
+points are put in the run's world frame (resolve_frame: centred, up +z and
+scaled by Config.capture_frame = 'auto', capture_frame.py, and recorded in
+the run directory). What every layout
 shares (DataError, image I/O, the LLFF hold-out split, rays, Dataset) is in
 base.py.
 """
@@ -24,6 +27,8 @@ from typing import Optional
 import numpy as np
 
 from nerfocus_jax import camera_utils
+from nerfocus_jax import capture_frame
+from nerfocus_jax import utils
 from nerfocus_jax.datasets import base
 from nerfocus_jax.datasets import exif
 
@@ -308,28 +313,6 @@ def bounds_from_points(
   )
 
 
-def axes_centre(c2ws: np.ndarray) -> Optional[np.ndarray]:
-  """The point nearest to every camera's optical axis (least squares).
-
-  Args:
-    c2ws: [N, 3, 4] camera-to-world matrices, NeRF convention.
-
-  Returns:
-    [3] the point, or None where the axes are (nearly) parallel.
-  """
-  origins = c2ws[:, :3, 3].astype(np.float64)
-  axes = -c2ws[:, :3, 2].astype(np.float64)
-  axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
-  # sum_i (I - a_i a_i^T) c = sum_i (I - a_i a_i^T) o_i.
-  proj = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
-  lhs, rhs = proj.sum(0), (proj @ origins[:, :, None]).sum(0)[:, 0]
-  eig = np.linalg.eigvalsh(lhs)
-  # Near-parallel axes leave the system (nearly) singular along them.
-  if eig[0] < 1e-2 * eig[-1]:
-    return None
-  return np.linalg.solve(lhs, rhs)
-
-
 def bounds_from_cameras(c2ws: np.ndarray, where: str) -> SceneBounds:
   """near/far and box from the cameras alone (an object-centred capture).
 
@@ -352,7 +335,7 @@ def bounds_from_cameras(c2ws: np.ndarray, where: str) -> SceneBounds:
       without points): bounds cannot be derived from the cameras.
   """
   origins = c2ws[:, :3, 3].astype(np.float64)
-  centre = axes_centre(c2ws)
+  centre = capture_frame.axes_centre(c2ws)
   if centre is None:
     raise base.DataError(
       f"{where}: the cameras' optical axes do not meet (a forward-facing "
@@ -400,11 +383,6 @@ def scene_bounds(
   return bounds
 
 
-# A capture whose viewing directions spread by more than this (median angle
-# to the mean direction) is object-centred: its render path is an orbit.
-_ORBIT_SPREAD_DEG = 30.0
-
-
 def capture_render_path(
   c2ws: np.ndarray, near: float, far: float, n_frames: int
 ) -> np.ndarray:
@@ -427,15 +405,7 @@ def capture_render_path(
     [n_frames, 3, 4] float32 camera-to-world matrices.
   """
   c2ws = np.asarray(c2ws, np.float64)[:, :3, :4]
-  backs = c2ws[:, :3, 2] / np.linalg.norm(c2ws[:, :3, 2], axis=-1)[:, None]
-  mean_back = backs.sum(0)
-  mean_back /= max(np.linalg.norm(mean_back), 1e-12)
-  spread = np.rad2deg(np.median(np.arccos(np.clip(backs @ mean_back, -1, 1))))
-  centre = axes_centre(c2ws) if spread > _ORBIT_SPREAD_DEG else None
-  if centre is not None:
-    # The axes must meet in front of the cameras (depth > 0 along -z).
-    in_front = np.mean(np.sum((centre - c2ws[:, :3, 3]) * -backs, -1)) > 0
-    centre = centre if in_front else None
+  centre = capture_frame.object_centre(c2ws)
   if centre is not None:
     up = c2ws[:, :3, 1].sum(0)
     up /= max(np.linalg.norm(up), 1e-12)
@@ -455,6 +425,70 @@ def capture_render_path(
   return (np.linalg.inv(transform) @ full)[:, :3, :4].astype(np.float32)
 
 
+# Files of a run directory that an earlier train.py left (configs.py's
+# config.gin, checkpoints.py's CHECKPOINT_SUBDIR): a run trained before
+# capture frames were recorded, in the capture's own frame.
+EARLIER_RUN_FILES = ('config.gin', 'checkpoints')
+
+
+def frame_path(train_dir: str) -> Optional[str]:
+  """TRAIN_DIR/capture_frame.json, or None without a run directory."""
+  if not train_dir:
+    return None
+  return os.path.join(train_dir, capture_frame.FRAME_FILE)
+
+
+def resolve_frame(
+  config: Any, c2ws: np.ndarray, points: Optional[np.ndarray], where: str
+) -> capture_frame.CaptureFrame:
+  """The world frame a run uses for a capture.
+
+  The frame recorded in the run directory (train.py writes it) wins, so
+  every process of a run uses the frame it was trained in. Without one, a
+  run directory that an earlier train.py left (EARLIER_RUN_FILES) keeps
+  the capture's own frame, whatever Config.capture_frame says; else
+  Config.capture_frame decides ('auto': capture_frame.auto_frame from
+  every camera of the capture, so each split gets the same frame).
+
+  Args:
+    config: the run's Config (train_dir, capture_frame, capture_scale,
+      capture_scale_cameras).
+    c2ws: [R, 3, 4] camera-to-world matrices of every photo loaded, NeRF
+      convention, the capture's units.
+    points: [P, 3] sparse points in the capture's frame, or None.
+    where: the capture, for messages.
+
+  Returns:
+    The CaptureFrame.
+
+  Raises:
+    DataError: the recorded frame cannot be read, or 'auto' cannot find
+      one (the cameras' up vectors cancel, a bad Config.capture_scale).
+  """
+  path = frame_path(config.train_dir)
+  metric = str(config.capture_scale).strip().lower() == capture_frame.METRIC
+  try:
+    if path is not None and os.path.isfile(path):
+      return capture_frame.frame_from_dict(utils.load_json(path), path)
+    if config.capture_frame == 'as_is':
+      return capture_frame.as_is_frame(len(c2ws), metric)
+    if path is not None and any(
+      os.path.exists(os.path.join(config.train_dir, name))
+      for name in EARLIER_RUN_FILES
+    ):
+      return capture_frame.as_is_frame(
+        len(c2ws),
+        metric,
+        reason=f'{config.train_dir} was trained before capture frames were '
+        'recorded',
+      )
+    return capture_frame.auto_frame(
+      c2ws, points, config.capture_scale, config.capture_scale_cameras
+    )
+  except ValueError as e:
+    raise base.DataError(f'{where}: {e}') from e
+
+
 def reject_ndc(config: Any):
   """Raises ValueError where config asks for NDC rays (LLFF scenes only)."""
   if config.use_ndc:
@@ -467,8 +501,64 @@ class CaptureDataset(base.Dataset):
   """A user's capture (transforms.json, COLMAP): shared render path, no GT.
 
   Subclasses set all_camtoworlds [R, 3, 4] (every image's pose) in _load,
-  with the split's cameras (_set_cameras).
+  with the split's cameras (_set_cameras), after putting the poses and
+  points in the run's frame (_frame_capture).
+
+  Attributes (besides Dataset's): capture_frame (capture_frame.CaptureFrame),
+  units_per_metre (of the run's frame, or None where the scale is unknown).
   """
+
+  def _frame_capture(
+    self,
+    config: Any,
+    c2ws: np.ndarray,
+    points: Optional[np.ndarray],
+    where: str,
+  ) -> tuple[np.ndarray, Optional[np.ndarray]]:
+    """Puts the capture in the run's frame (resolve_frame).
+
+    Sets capture_frame and units_per_metre.
+
+    Args:
+      config: the run's Config.
+      c2ws: [R, 3, 4] float64 camera-to-world matrices of every image.
+      points: [P, 3] sparse points, or None.
+      where: the capture, for messages.
+
+    Returns:
+      c2ws and points in the run's frame (the arrays given where it is the
+      capture's own).
+    """
+    frame = resolve_frame(config, c2ws, points, where)
+    self.capture_frame = frame
+    self.units_per_metre = frame.units_per_metre
+    if frame.is_as_is:
+      return c2ws, points
+    sim = frame.similarity
+    if points is not None:
+      points = sim.apply_points(np.asarray(points, np.float64))
+    return sim.apply_poses(c2ws), points
+
+  def _framed_lenses(
+    self, apertures: np.ndarray, focus_dists: np.ndarray
+  ) -> tuple[np.ndarray, np.ndarray]:
+    """A capture's recorded lens values in the run's units.
+
+    Args:
+      apertures: [N] aperture diameters, the capture's units.
+      focus_dists: [N] focus distances (NaN: unknown), the capture's units.
+
+    Returns:
+      Both scaled by the frame's scale (distances scale; rotation and
+      translation leave them alone), float32.
+    """
+    if self.capture_frame.is_as_is:
+      return apertures, focus_dists
+    scale = np.float32(self.capture_frame.similarity.scale)
+    return (
+      np.asarray(apertures, np.float32) * scale,
+      np.asarray(focus_dists, np.float32) * scale,
+    )
 
   def _set_cameras(
     self,

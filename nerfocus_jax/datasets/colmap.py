@@ -14,8 +14,9 @@ cy, k), RADIAL (f, cx, cy, k1, k2) and OPENCV (fx, fy, cx, cy, k1, k2, p1,
 p2): every image gets its own camera's intrinsics and distortion. COLMAP
 stores world-to-camera poses (cam_from_world) in the OpenCV camera frame (x
 right, y down, z forward); they become NeRF camera-to-world matrices (camera
-looks down -z, +y up) by inverting and negating the y and z axes. Poses
-stay in the model's units (scene_scale 1).
+looks down -z, +y up) by inverting and negating the y and z axes. Poses,
+points and lens.json stay in the model's frame and units (scene_scale 1),
+or go to the run's frame (Config.capture_frame, capture.resolve_frame).
 
 Splits: images sorted by name, every Config.llffhold-th (0, 8, ...) is test
 and val, the rest train. near/far and box: from the model's 3D points as
@@ -305,16 +306,22 @@ class Colmap(capture.CaptureDataset):
       os.path.join(self.data_dir, 'images', self.names[0])
     )
     self.camera_ids = np.array([images[i].camera_id for i in indices])
-    self._set_cameras(c2ws, intrinsics, distortion, indices, factor)
     points = np.array([p.xyz for p in rec.points3D.values()], np.float64)
+    c2ws, points = self._frame_capture(config, c2ws, points, self.model_dir)
+    self._set_cameras(c2ws, intrinsics, distortion, indices, factor)
     self.bounds = capture.scene_bounds(
       c2ws, intrinsics, sizes[0], points, self.model_dir
     )
     self.near, self.far = self.bounds.near, self.bounds.far
     lens_path = os.path.join(self.data_dir, LENS_FILE)
     if os.path.isfile(lens_path):
-      self.lens_apertures, self.lens_focus_dists = base.parse_lens_file(
-        lens_path, in_model, self.names, allow_unknown_focus=config.learn_focus
+      self.lens_apertures, self.lens_focus_dists = self._framed_lenses(
+        *base.parse_lens_file(
+          lens_path,
+          in_model,
+          self.names,
+          allow_unknown_focus=config.learn_focus,
+        )
       )
 
   def _photo_path(self, name: str, factor: int) -> tuple[str, int]:

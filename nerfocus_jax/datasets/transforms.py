@@ -42,7 +42,8 @@ largest: capture.bounds_from_points), else from the cameras (the sphere around
 the point nearest to all optical axes, radius half the median camera
 distance: capture.bounds_from_cameras; near 2, far 6 for NeRF-synthetic
 cameras). All frames' cameras enter, so every split has the same bounds.
-Poses stay in the file's units (scene_scale 1).
+Poses, points and lenses stay in the file's frame and units (scene_scale 1),
+or go to the run's frame (Config.capture_frame, capture.resolve_frame).
 """
 
 import os
@@ -425,21 +426,24 @@ class Transforms(capture.CaptureDataset):
     )
     self.names = [os.path.basename(paths[i]) for i in indices]
     self.exif_focal_length_mm = exif.focal_length_mm(paths[indices[0]])
-    self._set_cameras(c2ws, intrinsics, distortion, indices, factor)
-    # Bounds from the sparse points, else the cameras (module docstring).
     ply = meta.get('ply_file_path')
     points = None
     if ply is not None:
       points = read_ply_points(os.path.join(self.data_dir, str(ply)))
+    c2ws, points = self._frame_capture(config, c2ws, points, path)
+    self._set_cameras(c2ws, intrinsics, distortion, indices, factor)
+    # Bounds from the sparse points, else the cameras (module docstring).
     self.bounds = capture.scene_bounds(c2ws, intrinsics, sizes[0], points, path)
     self.near, self.far = self.bounds.near, self.bounds.far
     lenses = [frames[i].get('lens') for i in indices]
     if any(lens is not None for lens in lenses):
-      self.lens_apertures, self.lens_focus_dists = base.parse_lenses(
-        lenses,
-        path,
-        [labels[i] for i in indices],
-        allow_unknown_focus=config.learn_focus,
+      self.lens_apertures, self.lens_focus_dists = self._framed_lenses(
+        *base.parse_lenses(
+          lenses,
+          path,
+          [labels[i] for i in indices],
+          allow_unknown_focus=config.learn_focus,
+        )
       )
 
   def _files_read(
