@@ -8,7 +8,8 @@ pixel is the mean of 4 sub-aperture cones (brute-force aperture sampling,
 4x the render time; metric scenes only); the A = 0 test split always uses
 one cone.
 
-With --units_per_metre (scene units per metre) each defocus frame's lens
+With --units_per_metre (scene units per metre; default: the recorded
+capture frame's, where its scale is known) each defocus frame's lens
 is also reported in photographic units: its focus distance in metres and
 the f-number of a thin lens of --focal_length_mm (default: the photos'
 EXIF, else the field of view at --sensor_width_mm) that blurs as much

@@ -4,9 +4,11 @@
     --mode=focus_sweep|aperture_sweep|path [--pose_index=0 | --all_poses]
 
 Lens values on the command line and in keyframe files are in the units of
-the scene's files (docs/conventions.md): the aperture is a diameter
+the scene's files (docs/conventions.md; a capture: of its recorded frame,
+capture_frame.py, metres where its scale is known): the aperture is a diameter
 (--aperture) or an f-number with a focal length (--fstop --focal_length,
-A = f / N). Given the scene's scale (--units_per_metre), they may instead
+A = f / N). Given the scene's scale (--units_per_metre, or a capture
+frame of known scale, TRAIN_DIR/capture_frame.json), they may instead
 be photographic: --fstop alone is an f-number of a thin lens of
 --focal_length_mm (default: the photos' EXIF, else the field of view at a
 36 mm sensor width; nerfocus_jax/lens_units.py), and --focus_distance_m,

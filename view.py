@@ -9,7 +9,8 @@ to focus at that pixel's rendered depth; "save" writes the image and
 appends the camera and lens to TRAIN_DIR/view/keyframes.json, which
 `render.py --mode=path --keyframes=FILE` reads. Ctrl+C stops.
 
-With --units_per_metre (scene units per metre) the f-number is a thin
+With --units_per_metre (scene units per metre; default: the recorded
+capture frame's, where its scale is known) the f-number is a thin
 lens's at a focal length in mm (--focal_length_mm; default: the photos'
 EXIF, else the field of view at --sensor_width_mm) and the focus distance
 is also shown, and editable, in metres.

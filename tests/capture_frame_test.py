@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from nerfocus_jax import capture_frame
+from nerfocus_jax import checkpoints
 from nerfocus_jax import cli
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
@@ -343,3 +344,22 @@ def test_colmap_loader_frames_its_model(tiny_scene, tmp_path):
   assert ds.capture_frame.method == 'auto'
   np.testing.assert_allclose(_mean_up(ds.all_camtoworlds), Z, atol=1e-6)
   np.testing.assert_allclose(ds.near, as_is.near, rtol=1e-5)
+
+
+def test_loader_errors_name_the_file(tiny_scene, tmp_path):
+  out = str(tmp_path / 'cap')
+  _moved_capture(tiny_scene, out, _random_similarity(11), 0)
+  with pytest.raises(
+    datasets.DataError, match=r'transforms.json: Config.capture_scale = .1 ft'
+  ):
+    _load(out, tmp_path / 'a', capture_frame='auto', capture_scale='1 ft')
+  run = tmp_path / 'b'
+  run.mkdir()
+  (run / capture_frame.FRAME_FILE).write_text('{"scale": 1}')
+  with pytest.raises(datasets.DataError, match='^[^:]*json: not a capture'):
+    _load(out, run)
+
+
+def test_earlier_run_files_are_those_train_py_writes():
+  assert checkpoints.CHECKPOINT_SUBDIR in capture.EARLIER_RUN_FILES
+  assert 'config.gin' in capture.EARLIER_RUN_FILES

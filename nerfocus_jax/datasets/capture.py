@@ -467,9 +467,19 @@ def resolve_frame(
   """
   path = frame_path(config.train_dir)
   metric = str(config.capture_scale).strip().lower() == capture_frame.METRIC
+  if path is not None and os.path.isfile(path):
+    try:
+      frame = capture_frame.frame_from_dict(utils.load_json(path), path)
+    except ValueError as e:
+      raise base.DataError(str(e)) from e
+    if frame.num_cameras not in (0, len(c2ws)):
+      print(
+        f'warning: {path} was found from {frame.num_cameras} cameras, '
+        f'{where} now has {len(c2ws)}: the run keeps the recorded frame',
+        file=sys.stderr,
+      )
+    return frame
   try:
-    if path is not None and os.path.isfile(path):
-      return capture_frame.frame_from_dict(utils.load_json(path), path)
     if config.capture_frame == 'as_is':
       return capture_frame.as_is_frame(len(c2ws), metric)
     if path is not None and any(
