@@ -54,7 +54,8 @@ class Config:
   # (its units are metres: phone tracking, e.g. ARKit), or with 'auto' a
   # distance with its unit ('1.2 m', '120 cm'): the median camera-to-subject
   # distance, or the distance between the two capture_scale_cameras
-  # (indices of the capture's photos in loading order).
+  # (indices of the photos loaded: transforms.json's frames in file order,
+  # a COLMAP model's images sorted by name, missing ones skipped).
   capture_scale: str = ''
   capture_scale_cameras: tuple[int, ...] = ()
   use_ndc: bool = False  # LLFF forward-facing scenes: rays in NDC.
