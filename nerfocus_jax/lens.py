@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 Array = Union[np.ndarray, jax.Array]
+ArrayLike = Union[float, np.ndarray, jax.Array]
 
 LENS_MODELS = ('diameter_sum', 'variance_sum')
 
@@ -61,13 +62,26 @@ def coc_diameter_pixels(
   return 2 * coc_radius(z, aperture, focus_dist) * focal_px / z
 
 
-def fstop_to_aperture(fstop: float, focal_length: float) -> float:
-  """Aperture diameter from an f-number: A = f / N (world units as f)."""
-  if fstop <= 0 or focal_length <= 0:
+def fstop_to_aperture(fstop: ArrayLike, focal_length: ArrayLike):
+  """Aperture diameter from an f-number: A = f / N (world units as f).
+
+  Args:
+    fstop: [...] f-number N (> 0).
+    focal_length: [...] focal length f (> 0).
+
+  Returns:
+    A float for scalar arguments, else a [...] float64 array.
+
+  Raises:
+    ValueError: some N or f is not > 0.
+  """
+  fstop_a, focal_a = np.asarray(fstop, np.float64), np.asarray(focal_length)
+  if np.any(fstop_a <= 0) or np.any(focal_a <= 0):
     raise ValueError(
       f'f-number and focal length must be > 0, got {fstop}, {focal_length}'
     )
-  return focal_length / fstop
+  aperture = focal_a / fstop_a
+  return float(aperture) if aperture.ndim == 0 else aperture
 
 
 def defocus_profile(

@@ -38,6 +38,8 @@ from typing import Union
 
 import numpy as np
 
+from nerfocus_jax import lens
+
 ArrayLike = Union[float, np.ndarray]
 
 MM_PER_METRE = 1000.0
@@ -89,17 +91,14 @@ def fstop_to_thin_lens_aperture(
   fstop, focal_length, focus_dist = (
     np.asarray(x, np.float64) for x in (fstop, focal_length, focus_dist)
   )
-  if np.any(fstop <= 0) or np.any(focal_length <= 0):
-    raise ValueError(
-      f'f-number and focal length must be > 0, got {fstop}, {focal_length}'
-    )
+  pinhole_aperture = lens.fstop_to_aperture(fstop, focal_length)
   if np.any(focus_dist <= focal_length):
     raise ValueError(
       f'focus distance {np.min(focus_dist):.4g} is not beyond the focal '
       f'length {np.max(focal_length):.4g} (same units): a lens cannot '
       'focus there'
     )
-  return focal_length / fstop * focus_dist / (focus_dist - focal_length)
+  return pinhole_aperture * focus_dist / (focus_dist - focal_length)
 
 
 def thin_lens_aperture_to_fstop(
