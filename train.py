@@ -27,6 +27,7 @@ from nerfocus_jax import checkpoints
 from nerfocus_jax import cli
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
+from nerfocus_jax import exposure
 from nerfocus_jax import image
 from nerfocus_jax import learned_focus
 from nerfocus_jax import models
@@ -116,6 +117,19 @@ def _write_learned_focus(params, dataset, config):
   print(summary, file=sys.stderr)
 
 
+def _write_exposure(params, dataset, config):
+  """Writes the learned colour corrections to TRAIN_DIR/exposure.json."""
+  _, corrections = exposure.split_params(params)
+  result = exposure.report(
+    jax.device_get(corrections),
+    list(dataset.names),
+    np.asarray(dataset.image_indices),
+  )
+  path = os.path.join(config.train_dir, exposure.REPORT_FILE)
+  utils.save_json(path, result)
+  print(f'learned colour corrections in {path}', file=sys.stderr)
+
+
 def _use_sharded_data(config) -> bool:
   """Whether the training pixels are split over the devices."""
   if config.train_data_sharding == 'auto':
@@ -148,23 +162,33 @@ def _build_model(config, dataset, init_rng, is_main):
 
   Returns:
     (model, TrainState at step 0, learning-rate schedule, number of learned
-    focus distances, number of model parameters).
+    focus distances, number of model parameters). The colour corrections
+    (Config.per_image_exposure) are not model parameters: they are printed
+    apart.
   """
   num_focus = dataset.num_split_images if config.learn_focus else 0
+  num_exposure = dataset.num_split_images if config.per_image_exposure else 0
   cli.configure_grid(config, dataset, write=True)
   model, state, lr_fn = train_utils.create_train_state(
-    init_rng, dataset, config, num_focus
+    init_rng, dataset, config, num_focus, num_exposure
   )
   # Process 0 alone writes the run's records; the others check against
   # them when they exist.
   checkpoints.check_compatible(
     config.train_dir,
-    checkpoints.model_signature(model, num_focus),
+    checkpoints.model_signature(model, num_focus, num_exposure),
     write=is_main,
   )
   # The operative config, after every configurable has been built.
   configs.load_config(save_dir=config.train_dir if is_main else None)
-  num_params = models.num_params(learned_focus.split_params(state.params)[0])
+  model_params, _ = learned_focus.split_params(state.params)
+  num_params = models.num_params(exposure.split_params(model_params)[0])
+  if num_exposure:
+    print(
+      f'per-image colour corrections of {num_exposure} training images '
+      f'({num_exposure * exposure.PARAMS_PER_IMAGE} parameters)',
+      file=sys.stderr,
+    )
   return model, state, lr_fn, num_focus, num_params
 
 
@@ -413,6 +437,8 @@ def main(argv):
     _record_timing(config.train_dir, start_step, step, time.time() - loop_start)
   if is_main and num_focus:
     _write_learned_focus(run.state.params, dataset, config)
+  if is_main and config.per_image_exposure:
+    _write_exposure(run.state.params, dataset, config)
   if step == start_step and start_step >= last_step:
     print(f'already trained to step {start_step}', file=sys.stderr)
   mgr.close()

@@ -44,7 +44,7 @@ class TrainData:
     radius_scales: [K] cone-radius factor of each kernel.
     kernel_logits: [K] log-probabilities of the kernels.
     image_ids: [P] int32 index of each pixel's image in the training split,
-      with Config.learn_focus; else None.
+      with per-image parameters (needs_image_ids); else None.
     weights: [K, P] bool loss weights: pixel p trains under kernel k where
       True (mask_loss_weights), for a dataset with masks; else None (every
       pixel trains, at no extra cost).
@@ -151,6 +151,15 @@ def _dataset_weights(dataset: Any, num_kernels: int) -> Optional[np.ndarray]:
   ).reshape(num_kernels, -1)
 
 
+def needs_image_ids(config: configs.Config) -> bool:
+  """Whether the step needs each ray's image: per-image parameters.
+
+  Config.learn_focus (a focus distance per image) and
+  Config.per_image_exposure (a colour correction per image).
+  """
+  return config.learn_focus or config.per_image_exposure
+
+
 def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
   """Flattens a training Dataset into TrainData (host arrays).
 
@@ -158,7 +167,7 @@ def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
     dataset: a datasets.Dataset of the train split, with blurred_images
       [K, N, H, W, 3], kernel_variances [K] and, optionally, masks
       [N, H, W] (then weights come from mask_loss_weights).
-    config: supplies blur_kernel_probs and learn_focus.
+    config: supplies blur_kernel_probs and needs_image_ids.
 
   Returns:
     TrainData of numpy arrays (put it on the device with jax.device_put).
@@ -171,7 +180,7 @@ def make_train_data(dataset: Any, config: configs.Config) -> TrainData:
     lens.radius_scale_from_kernel_variance(dataset.kernel_variances)
   )
   image_ids = None
-  if config.learn_focus:
+  if needs_image_ids(config):
     pixels = dataset.height * dataset.width
     image_ids = np.repeat(np.asarray(dataset.image_indices, np.int32), pixels)
   return TrainData(
@@ -216,7 +225,7 @@ def make_sharded_train_data(
   Args:
     dataset: the train split loaded with image_shard =
       sharded_image_blocks(mesh) (or every image).
-    config: supplies blur_kernel_probs and learn_focus.
+    config: supplies blur_kernel_probs and needs_image_ids.
     mesh: the 'data' mesh.
 
   Returns:
@@ -299,7 +308,7 @@ def gather_batch(
   kernel: jax.Array,
   indices: jax.Array,
   sharded_mesh: Optional[Any] = None,
-  learn_focus: bool = False,
+  with_image_ids: bool = False,
 ) -> tuple[utils.Rays, jax.Array, Optional[jax.Array], Optional[jax.Array]]:
   """The batch's rays and targets under the drawn kernel (under jit).
 
@@ -308,7 +317,7 @@ def gather_batch(
     kernel: the drawn kernel's index, an int32 scalar.
     indices: [B] int32 pixel indices (block-local when sharded).
     sharded_mesh: the mesh when data is split over it, else None.
-    learn_focus: gather each pixel's image index too.
+    with_image_ids: gather each pixel's image index too.
 
   Returns:
     rays (batch shape [B]), target colours [B, 3], image ids [B] (or None)
@@ -318,7 +327,7 @@ def gather_batch(
   if sharded_mesh is not None:
     rays = parallel.gather_blocks(sharded_mesh, data.rays, indices)
     images = parallel.gather_blocks(sharded_mesh, data.images, indices, 1)
-    if learn_focus:
+    if with_image_ids:
       ids = parallel.gather_blocks(sharded_mesh, data.image_ids, indices)
     if data.weights is not None:
       weights = parallel.gather_blocks(sharded_mesh, data.weights, indices, 1)[
@@ -326,7 +335,7 @@ def gather_batch(
       ]
     return rays, images[kernel], ids, weights
   rays = jax.tree.map(lambda x: x[indices], data.rays)
-  if learn_focus:
+  if with_image_ids:
     ids = data.image_ids[indices]
   if data.weights is not None:
     weights = data.weights[kernel, indices]

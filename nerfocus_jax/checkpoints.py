@@ -19,6 +19,8 @@ SIGNATURE_FILE = 'model_signature.json'
 CORRUPT_PREFIX = 'corrupt-'
 # The signature entry counting the learned focus distances (learn_focus).
 FOCUS_IMAGES_KEY = 'learned_focus_images'
+# The signature entry counting the colour corrections (per_image_exposure).
+EXPOSURE_IMAGES_KEY = 'exposure_images'
 
 # The gin-bound settings that change the parameter tree or the meaning of
 # the parameters; a checkpoint trained with other values cannot be resumed.
@@ -49,13 +51,17 @@ class CheckpointError(ValueError):
   """A checkpoint cannot be used; the message says why."""
 
 
-def model_signature(model: Any, num_focus_images: int = 0) -> dict[str, str]:
+def model_signature(
+  model: Any, num_focus_images: int = 0, num_exposure_images: int = 0
+) -> dict[str, str]:
   """The values of the settings in _SIGNATURE_KEYS for this model.
 
   Args:
     model: the models.Model (its MLP's values come from gin).
     num_focus_images: how many learned focus distances the parameters hold
       (Config.learn_focus); recorded as FOCUS_IMAGES_KEY when > 0.
+    num_exposure_images: how many colour corrections the parameters hold
+      (Config.per_image_exposure); recorded as EXPOSURE_IMAGES_KEY when > 0.
 
   Returns:
     A dict from setting name to its value, as strings.
@@ -72,6 +78,8 @@ def model_signature(model: Any, num_focus_images: int = 0) -> dict[str, str]:
         mlp_values[key] = 'default'
   if num_focus_images > 0:
     mlp_values[FOCUS_IMAGES_KEY] = repr(int(num_focus_images))
+  if num_exposure_images > 0:
+    mlp_values[EXPOSURE_IMAGES_KEY] = repr(int(num_exposure_images))
   return mlp_values
 
 
@@ -89,6 +97,22 @@ def saved_num_focus_images(train_dir: str) -> int:
       "Config.learn_focus is set (use the run's own config)"
     )
   return int(saved[FOCUS_IMAGES_KEY])
+
+
+def saved_num_exposure_images(train_dir: str) -> int:
+  """How many colour corrections train_dir's checkpoints hold.
+
+  Raises:
+    CheckpointError: the run's signature does not record them.
+  """
+  path = os.path.join(train_dir, SIGNATURE_FILE)
+  saved = utils.load_json(path) if os.path.isfile(path) else {}
+  if EXPOSURE_IMAGES_KEY not in saved:
+    raise CheckpointError(
+      f'{train_dir} holds no per-image colour corrections, but '
+      "Config.per_image_exposure is set (use the run's own config)"
+    )
+  return int(saved[EXPOSURE_IMAGES_KEY])
 
 
 def check_compatible(
@@ -114,6 +138,15 @@ def check_compatible(
           f'{key} is {saved[key]} there but {value} now (use another '
           '--train_dir or the same setting)'
         )
+    # Runs before the colour corrections recorded no such entry: only a run
+    # without them can match a signature that lacks it.
+    if saved.get(EXPOSURE_IMAGES_KEY) != signature.get(EXPOSURE_IMAGES_KEY):
+      there = 'with' if EXPOSURE_IMAGES_KEY in saved else 'without'
+      raise CheckpointError(
+        f'{train_dir} holds a checkpoint trained {there} per-image colour '
+        'corrections (Config.per_image_exposure); use another --train_dir '
+        'or the same setting'
+      )
   elif write:
     utils.save_json(path, signature)
 

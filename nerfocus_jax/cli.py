@@ -25,6 +25,7 @@ import numpy as np
 from nerfocus_jax import checkpoints
 from nerfocus_jax import configs
 from nerfocus_jax import datasets
+from nerfocus_jax import exposure
 from nerfocus_jax import grid_sizing
 from nerfocus_jax import learned_focus
 from nerfocus_jax import lens_units
@@ -362,7 +363,8 @@ def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
 
   Returns:
     (model, params, step); params are the model's own (learned focus
-    distances, if any, are left out).
+    distances and colour corrections, if any, are left out: renders are
+    never corrected).
 
   Raises:
     CheckpointError: train_dir holds no readable checkpoint, or an
@@ -371,12 +373,16 @@ def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
   num_focus = 0
   if config.learn_focus:
     num_focus = checkpoints.saved_num_focus_images(config.train_dir)
+  num_exposure = 0
+  if config.per_image_exposure:
+    num_exposure = checkpoints.saved_num_exposure_images(config.train_dir)
   configure_grid(config, dataset)
   model, state, _ = train_utils.create_train_state(
-    jax.random.PRNGKey(config.seed), dataset, config, num_focus
+    jax.random.PRNGKey(config.seed), dataset, config, num_focus, num_exposure
   )
   checkpoints.check_compatible(
-    config.train_dir, checkpoints.model_signature(model, num_focus)
+    config.train_dir,
+    checkpoints.model_signature(model, num_focus, num_exposure),
   )
   if mesh is not None:
     state = parallel.replicate(mesh, state)
@@ -395,4 +401,5 @@ def load_trained_model(config: configs.Config, dataset, mesh=None) -> tuple:
   if jax.process_index() == 0:
     print(f'using checkpoint {step} of {config.train_dir}', file=sys.stderr)
   params, _ = learned_focus.split_params(state.params)
+  params, _ = exposure.split_params(params)
   return model, params, int(step)

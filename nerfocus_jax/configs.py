@@ -77,6 +77,11 @@ class Config:
   learn_focus: bool = False
   # Learning-rate multiplier of the focus parameters (a reparametrisation).
   focus_lr_mult: float = 10.0
+  # Learn a per-image affine colour correction (a 3x3 matrix and a bias per
+  # training image, exposure.py) applied to the rendered colour of that
+  # image's rays in training only; novel views, eval and the viewer render
+  # the field uncorrected (the photos' average appearance).
+  per_image_exposure: bool = False
   # Optimisation.
   seed: int = 0
   batch_size: int = 4096

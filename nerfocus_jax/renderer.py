@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nerfocus_jax import configs
+from nerfocus_jax import exposure
 from nerfocus_jax import learned_focus
 from nerfocus_jax import lens
 from nerfocus_jax import models
@@ -75,6 +76,8 @@ def create_render_fn(model: models.Model, config: configs.Config) -> Callable:
 
   def render_fn(params, rays):
     model_params, _ = learned_focus.split_params(params)
+    # Novel views show the field itself: no per-image colour correction.
+    model_params, _ = exposure.split_params(model_params)
     out = model.apply({'params': model_params}, None, rays, jnp.ones((1, 1)))
     out = out[-1]
     return {'rgb': out['rgb'], 'depth': out['depth'], 'acc': out['acc']}

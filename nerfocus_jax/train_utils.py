@@ -12,6 +12,7 @@ import optax
 
 from nerfocus_jax import batching
 from nerfocus_jax import configs
+from nerfocus_jax import exposure
 from nerfocus_jax import image
 from nerfocus_jax import learned_focus
 from nerfocus_jax import math
@@ -87,6 +88,7 @@ def create_train_state(
   dataset: Any,
   config: configs.Config,
   num_focus_images: int = 0,
+  num_exposure_images: int = 0,
 ) -> tuple[models.Model, train_state.TrainState, Callable]:
   """Builds the model, its parameters and the optimiser state.
 
@@ -98,6 +100,9 @@ def create_train_state(
     num_focus_images: with config.learn_focus, the number of training images
       whose focus distances are learned (learned_focus.FOCUS_KEY joins the
       parameters).
+    num_exposure_images: with config.per_image_exposure, the number of
+      training images with a colour correction (exposure.EXPOSURE_KEY joins
+      the parameters).
 
   Returns:
     The model, a TrainState at step 0 and the learning-rate schedule.
@@ -111,6 +116,15 @@ def create_train_state(
       num_focus_images, dataset.near, dataset.far, config.focus_lr_mult
     )
     params = learned_focus.join_params(params, jax.tree.map(jnp.asarray, focus))
+  if config.per_image_exposure:
+    if num_exposure_images < 1:
+      raise ValueError(
+        'Config.per_image_exposure needs num_exposure_images >= 1'
+      )
+    corrections = exposure.init_params(num_exposure_images)
+    params = exposure.join_params(
+      params, jax.tree.map(jnp.asarray, corrections)
+    )
   tx, lr_fn = create_optimizer(config)
   state = train_state.TrainState.create(
     apply_fn=model.apply, params=params, tx=tx
@@ -137,7 +151,8 @@ def _batch_loss(
   """The P-training loss of one gathered batch (batching.gather_batch).
 
   Args:
-    params: the model's parameters, with the learned focus if any.
+    params: the model's parameters, with the learned focus and the colour
+      corrections if any.
     model: the Model.
     config: the run configuration.
     batch: rays [B], targets [B, 3], image ids [B] or None, weights [B] or
@@ -146,13 +161,15 @@ def _batch_loss(
     radius_scale: the drawn kernel's cone-radius factor.
 
   Returns:
-    The total loss and the colour loss of each level with a colour, coarse
-    first; a proposal level adds config.interlevel_loss_mult times its
-    interlevel loss against the finest level's weights instead.
+    The total loss and the colour loss of each level with a colour (after
+    the colour corrections, if any), coarse first; a proposal level adds
+    config.interlevel_loss_mult times its interlevel loss against the finest
+    level's weights instead.
   """
   rays, target, image_ids, weights = batch
   render_key, split_key = keys
   model_params, focus_params = learned_focus.split_params(params)
+  model_params, exposure_params = exposure.split_params(model_params)
   if focus_params is not None:
     rays = learned_focus.apply_to_rays(
       rays, image_ids, focus_params, config.focus_lr_mult
@@ -168,6 +185,10 @@ def _batch_loss(
   if num_sub > 1:
     # A pixel's colour is the mean over its sub-apertures.
     rgbs = [rgb.mean(axis=-2) for rgb in rgbs]
+  if exposure_params is not None:
+    rgbs = [
+      exposure.apply_to_rgb(rgb, image_ids, exposure_params) for rgb in rgbs
+    ]
   losses = [lossfun_mse(rgb, target, weights) for rgb in rgbs]
   loss = losses[-1] + config.coarse_loss_mult * sum(losses[:-1])
   fine = outputs[-1]
@@ -195,6 +216,9 @@ def create_train_step(
   sub-aperture rays (renderer.split_rays_aperture) whose colours are
   averaged. With config.learn_focus each ray's focus distance is its image's
   learned one (learned_focus.apply_to_rays), trained with the scene. With
+  config.per_image_exposure each ray's colour is mapped by its image's
+  affine colour correction (exposure.apply_to_rgb) before the loss, under
+  every kernel (the correction commutes with the blur). With
   TrainData.weights (a dataset with masks) the loss is the mean over the
   batch weighted by the drawn kernel's weights (lossfun_mse), so ignored
   pixels give no gradient. The kernel is an array index, so one compiled
@@ -220,11 +244,13 @@ def create_train_step(
     rng, kernel_key, render_key = jax.random.split(rng, 3)
     logits = batching.kernel_logits_at(state.step, config, data.kernel_logits)
     kernel = jax.random.categorical(kernel_key, logits)
-    if config.learn_focus and data.image_ids is None:
-      raise ValueError('Config.learn_focus needs TrainData.image_ids')
-    batch = batching.gather_batch(
-      data, kernel, indices, sharded_mesh, config.learn_focus
-    )
+    with_ids = batching.needs_image_ids(config)
+    if with_ids and data.image_ids is None:
+      raise ValueError(
+        'Config.learn_focus and Config.per_image_exposure need '
+        'TrainData.image_ids'
+      )
+    batch = batching.gather_batch(data, kernel, indices, sharded_mesh, with_ids)
     split_key = None
     if config.train_subapertures > 1:
       # Split off the render key: runs without sub-apertures keep their draws.

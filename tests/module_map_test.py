@@ -28,6 +28,7 @@ MODULE_ORDER = (
   'grid',
   'grid_sizing',
   'learned_focus',
+  'exposure',
   'parallel',
   'batching',
   'models',
