@@ -91,6 +91,10 @@ CONFIGS = {
   'default': DEFAULT,
   'default_no_ptraining': DEFAULT.plus(NO_PTRAINING),
   'default_anneal': DEFAULT.plus(ANNEAL),
+  # A colour correction per training image (Config.per_image_exposure).
+  'default_exposure': DEFAULT.plus(
+    bindings=('Config.per_image_exposure = True',)
+  ),
   'grid_multisample': DEFAULT.plus(MULTISAMPLE),
   'grid_multisample_no_ptraining': DEFAULT.plus(MULTISAMPLE, NO_PTRAINING),
   # The coarse pass multisampled too (it reads the means by default).
@@ -320,8 +324,9 @@ def build_step(gin_files, bindings, data_dir) -> StepRunner:
     config = configs.load_config()
     dataset = datasets.load_dataset('train', config)
     sizing = cli.configure_grid(config, dataset, write=True)
+    num_exposure = dataset.num_split_images if config.per_image_exposure else 0
     model, state, lr_fn = train_utils.create_train_state(
-      jax.random.PRNGKey(0), dataset, config
+      jax.random.PRNGKey(0), dataset, config, 0, num_exposure
     )
     data = jax.device_put(batching.make_train_data(dataset, config))
   train_step = jax.jit(

@@ -20,18 +20,20 @@ IMPORTS = textwrap.dedent(
   """
   import dataclasses, json, sys
   import jax, numpy as np
-  from nerfocus_jax import batching, configs, datasets, learned_focus, parallel
-  from nerfocus_jax import renderer, train_utils
+  from nerfocus_jax import batching, configs, datasets, exposure
+  from nerfocus_jax import learned_focus, parallel, renderer, train_utils
   """
 )
 
 # Run in the multi-device process: training on pixels split over the
-# devices (each holding only its images, learned focus distances included)
-# against the replicated data with the same pixels as global indices.
+# devices (each holding only its images, learned focus distances and colour
+# corrections included) against the replicated data with the same pixels as
+# global indices.
 SHARDED_PART = textwrap.dedent(
   """
   def sharded_against_replicated(config, mesh):
-    config = dataclasses.replace(config, learn_focus=True)
+    config = dataclasses.replace(
+        config, learn_focus=True, per_image_exposure=True)
     d_count = mesh.devices.size
     full = datasets.load_dataset('train', config)
     part = datasets.load_dataset(
@@ -40,7 +42,8 @@ SHARDED_PART = textwrap.dedent(
       # Every other image photographed through a lens of unknown focus.
       ds.rays.aperture[ds.image_indices % 2 == 0] = 0.2
     model, state0, lr_fn = train_utils.create_train_state(
-        jax.random.PRNGKey(0), full, config, full.num_split_images)
+        jax.random.PRNGKey(0), full, config, full.num_split_images,
+        full.num_split_images)
     sharded = batching.make_sharded_train_data(part, config, mesh)
     replicated = parallel.replicate(
         mesh, batching.make_train_data(full, config))
@@ -70,11 +73,13 @@ SHARDED_PART = textwrap.dedent(
         losses.append(float(stats['loss']))
       params = jax.device_get(state.params)
       model_params, focus = learned_focus.split_params(params)
+      model_params, corrections = exposure.split_params(model_params)
       flat = np.concatenate([np.ravel(x) for x in
                              jax.tree.leaves(model_params)])
       out[name] = {'losses': losses, 'params': flat[:2000].tolist(),
                    'focus': (np.asarray(focus['raw'])
-                             - host0.params['learned_focus']['raw']).tolist()}
+                             - host0.params['learned_focus']['raw']).tolist(),
+                   'exposure': np.ravel(corrections['matrix']).tolist()}
     out['images_loaded'] = part.size
     out['valid'] = sharded.valid.tolist()
     out['block_shards'] = [
@@ -163,6 +168,11 @@ def test_four_devices_match_one_and_sharded_data_matches(tiny_scene):
   np.testing.assert_array_equal(moved, np.arange(12) % 2 == 0)
   np.testing.assert_allclose(
     sharded['focus'], replicated['focus'], rtol=1e-3, atol=1e-7
+  )
+  # Every image's colour correction moved (from zero), the same way.
+  assert np.all(np.abs(sharded['exposure']) > 0)
+  np.testing.assert_allclose(
+    sharded['exposure'], replicated['exposure'], rtol=1e-3, atol=1e-7
   )
 
 
