@@ -1,7 +1,7 @@
 """Evaluates a trained model: PSNR, SSIM, LPIPS at A = 0 and on defocus GT.
 
   python eval.py --gin_configs=... --data_dir=DIR --train_dir=DIR [--defocus]
-    [--lpips_net=alex|vgg] [--nolpips]
+    [--lpips_net=alex|vgg] [--nolpips] [--colour_fit]
 
 With --gin_bindings='Config.render_subapertures = 4' each defocus frame's
 pixel is the mean of 4 sub-aperture cones (brute-force aperture sampling,
@@ -18,6 +18,12 @@ times Blender's f-stop).
 LPIPS is the reference v0.1 metric (nerfocus_jax/lpips.py), AlexNet unless
 --lpips_net=vgg; --nolpips skips it, and images smaller than the net accepts
 (31 pixels a side for AlexNet, 16 for VGG) are scored without it.
+
+Renders are never colour-corrected: a run trained with
+Config.per_image_exposure is scored on its field as it is. --colour_fit
+adds each image's scores after a 3x3 + bias colour map fitted by least
+squares on that image itself (psnr_colour_fit, ssim_colour_fit): what is
+left once a global colour cast is taken out.
 
 Writes TRAIN_DIR/eval/metrics.json and the renders as PNG under
 TRAIN_DIR/eval/step_N/.
@@ -54,6 +60,13 @@ flags.DEFINE_bool(
 flags.DEFINE_bool(
   'lpips', True, 'Score LPIPS beside PSNR and SSIM (--nolpips skips it).'
 )
+flags.DEFINE_bool(
+  'colour_fit',
+  False,
+  'Also score each render after a 3x3 + bias colour map fitted on its own '
+  'target (psnr_colour_fit, ssim_colour_fit): without the colour cast that '
+  'per-photo exposures leave; the plain scores stay uncorrected.',
+)
 flags.DEFINE_enum(
   'lpips_net', 'alex', lpips.NETS, 'LPIPS backbone: AlexNet (the usual) or VGG.'
 )
@@ -75,6 +88,7 @@ def score_images(
   mesh,
   num_sub=1,
   lpips_fn=None,
+  colour_fit=False,
 ):
   """Renders every image of rays [M, H, W] and scores it against targets.
 
@@ -82,7 +96,9 @@ def score_images(
   cones (renderer.render_image).
 
   lpips_fn(rgb, target) -> LPIPS, when given, adds 'lpips' and the seconds
-  it took ('lpips_seconds') to each image's dict.
+  it took ('lpips_seconds') to each image's dict. colour_fit adds
+  'psnr_colour_fit' and 'ssim_colour_fit': the scores after
+  image.fit_colour_affine.
 
   Returns:
     A list of per-image dicts (name, psnr, ssim, [lpips,] seconds).
@@ -104,6 +120,10 @@ def score_images(
     psnr = float(image.compute_psnr(rgb, targets[i]))
     ssim = float(_SSIM_FN(rgb, targets[i]))
     result = {'name': names[i], 'psnr': psnr, 'ssim': ssim}
+    if colour_fit:
+      fitted = image.fit_colour_affine(rgb, targets[i])
+      result['psnr_colour_fit'] = float(image.compute_psnr(fitted, targets[i]))
+      result['ssim_colour_fit'] = float(_SSIM_FN(fitted, targets[i]))
     if lpips_fn is not None:
       start = time.time()
       result['lpips'] = float(lpips_fn(rgb, targets[i]))
@@ -124,8 +144,9 @@ def score_images(
 
 
 def _metric_keys(per_image):
-  """psnr, ssim, and lpips where it was scored."""
-  return ('psnr', 'ssim') + (('lpips',) if 'lpips' in per_image[0] else ())
+  """psnr, ssim, and lpips and the colour-fitted scores where scored."""
+  optional = ('lpips', 'psnr_colour_fit', 'ssim_colour_fit')
+  return ('psnr', 'ssim') + tuple(k for k in optional if k in per_image[0])
 
 
 def summarise(per_image):
@@ -225,6 +246,7 @@ def score_defocus(
     mesh,
     num_sub,
     lpips_fn=lpips_fn,
+    colour_fit=FLAGS.colour_fit,
   )
   for r, aperture, focus in zip(
     per_frame, defocus.apertures_file, defocus.focus_dists_file, strict=True
@@ -278,6 +300,7 @@ def main(argv):
     'test (A = 0)',
     mesh,
     lpips_fn=lpips_fn,
+    colour_fit=FLAGS.colour_fit,
   )
   metrics = {'step': step, 'num_params': models.num_params(params)}
   metrics.update(summarise(per_image))

@@ -133,6 +133,28 @@ def srgb_to_linear(srgb: Array, eps: Optional[float] = None) -> jax.Array:
   return jnp.where(srgb <= 0.04045, linear0, linear1)
 
 
+def fit_colour_affine(rgb: Array, target: Array) -> np.ndarray:
+  """Maps rgb by the 3x3 + bias colour map that best matches target.
+
+  The least-squares fit over all pixels, in float64: an evaluation aid that
+  scores a render without the global colour cast a per-photo exposure
+  leaves (it sees the target, so it is no metric of colour).
+
+  Args:
+    rgb: [..., 3] rendered colours.
+    target: [..., 3] target colours, the same shape.
+
+  Returns:
+    [..., 3] float32 mapped colours, clipped to [0, 1].
+  """
+  rgb = np.asarray(rgb, np.float64).reshape(-1, 3)
+  shape = np.shape(target)
+  target = np.asarray(target, np.float64).reshape(-1, 3)
+  design = np.concatenate([rgb, np.ones_like(rgb[:, :1])], axis=1)
+  coef, *_ = np.linalg.lstsq(design, target, rcond=None)
+  return np.clip(design @ coef, 0.0, 1.0).reshape(shape).astype(np.float32)
+
+
 def to8b(img: Array) -> np.ndarray:
   """Float image in [0, 1] to uint8 (clipped, rounded to nearest)."""
   return (

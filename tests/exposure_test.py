@@ -199,6 +199,28 @@ def test_train_writes_corrections_and_eval_drops_them(tiny_scene, tmp_path):
   configs.parse_gin([DEBUG_GIN], [], tiny_scene, train_dir)
   with pytest.raises(checkpoints.CheckpointError, match='per_image_exposure'):
     cli.load_trained_model(configs.load_config(), test)
+  # eval.py scores the uncorrected field, and after a colour fit if asked.
+  proc = subprocess.run(
+    [
+      sys.executable,
+      os.path.join(configs.REPO_DIR, 'eval.py'),
+      f'--gin_configs={DEBUG_GIN}',
+      f'--data_dir={tiny_scene}',
+      f'--train_dir={train_dir}',
+      f'--gin_bindings={ON}',
+      '--nolpips',
+      '--colour_fit',
+    ],
+    capture_output=True,
+    text=True,
+    env=env,
+    timeout=600,
+    check=False,
+  )
+  assert proc.returncode == 0, proc.stderr
+  metrics = utils.load_json(os.path.join(train_dir, 'eval', 'metrics.json'))
+  assert metrics['psnr_colour_fit'] >= metrics['psnr'] - 1e-3
+  assert 'ssim_colour_fit' in metrics['per_image'][0]
 
 
 def test_apply_gains_keeps_alpha_and_unit_gain():

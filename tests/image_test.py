@@ -88,3 +88,15 @@ def test_to8b():
   out = image.to8b(np.array([-0.5, 0.0, 0.5, 1.0, 2.0, np.nan]))
   assert out.dtype == np.uint8
   np.testing.assert_array_equal(out, [0, 0, 128, 255, 255, 0])
+
+
+def test_fit_colour_affine_undoes_a_colour_map():
+  rng = np.random.default_rng(0)
+  rgb = rng.uniform(0.2, 0.6, (8, 9, 3))
+  matrix = np.array([[1.1, 0.05, 0.0], [0.0, 0.9, 0.02], [0.03, 0.0, 1.2]])
+  target = rgb @ matrix.T + np.array([0.02, -0.01, 0.03])
+  fitted = image.fit_colour_affine(rgb, target)
+  assert fitted.shape == rgb.shape
+  np.testing.assert_allclose(fitted, target, atol=1e-5)
+  # Already matching colours are left as they are.
+  np.testing.assert_allclose(image.fit_colour_affine(rgb, rgb), rgb, atol=1e-6)
