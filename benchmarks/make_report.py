@@ -825,6 +825,27 @@ def stability_section(report, result):
   return lines + ['']
 
 
+def exposure_section(report, result):
+  """Training on photos of varying exposure, with and without corrections."""
+  lines = _notes(report, result) + [
+    '| run | scene | params (+ corrections) | A = 0 PSNR | SSIM | LPIPS | '
+    'colour-fitted PSNR | thin-lens PSNR | SSIM | LPIPS | colour-fitted '
+    'PSNR |',
+    '|---|---|---|---|---|---|---|---|---|---|---|',
+  ]
+  for r in report['results']:
+    a0, lens = r['a0'], r['defocus']
+    lines.append(
+      f'| {r["name"]} | `{r["data_dir"]}` | {r["num_params_model"]:,} '
+      f'(+ {r["num_params_corrections"]}) | {a0["psnr"]:.2f} | '
+      f'{a0["ssim"]:.4f} | {_lpips(a0.get("lpips"))} | '
+      f'{a0["psnr_colour_fit"]:.2f} | {lens["psnr"]:.2f} | '
+      f'{lens["ssim"]:.4f} | {_lpips(lens.get("lpips"))} | '
+      f'{lens["psnr_colour_fit"]:.2f} |'
+    )
+  return lines + ['']
+
+
 @dataclasses.dataclass(frozen=True)
 class Section:
   """A kind of section of the report.
@@ -912,6 +933,16 @@ SECTIONS = (
     'Stability where methods fail',
     'stability/stability.json',
     stability_section,
+  ),
+  Section(
+    'Per-photo exposure: photos of varying exposure and white balance',
+    'exposure/exposure.json',
+    exposure_section,
+  ),
+  Section(
+    'Train steps timed side by side: per-photo exposure ({stem})',
+    'exposure/step_time*.json',
+    grid_speed_interleaved_section,
   ),
   Section(
     'Data parallelism: train rays/s against device count',

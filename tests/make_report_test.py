@@ -166,3 +166,28 @@ def test_an_unseen_report_says_whose_steps_a_config_trained(make_report):
   assert make_report._borrowed_steps(
     {'runs': {'a': [own], 'c': [borrowed], 'd': [{'calibrated_as': 'a'}]}}
   ) == ['c: the steps of a x 0.7', 'd: the steps of a']
+
+
+def test_the_exposure_report_shows_every_run(make_report):
+  scores = {'psnr': 30.0, 'ssim': 0.9, 'lpips': 0.05, 'psnr_colour_fit': 31.0}
+  report = {
+    'commands': ['python tools/vary_exposure.py', 'python train.py'],
+    'machine': 'x86_64, 2 cores',
+    'notes': ['scored uncorrected'],
+    'results': [
+      {
+        'name': name,
+        'data_dir': '/tmp/x',
+        'num_params_model': 1000,
+        'num_params_corrections': extra,
+        'a0': scores,
+        'defocus': {**scores, 'psnr': 29.0},
+      }
+      for name, extra in (('varied_default', 0), ('varied_exposure', 204))
+    ],
+  }
+  lines = _section(make_report, report, 'exposure/exposure.json')
+  assert 'Note: scored uncorrected' in lines
+  rows = [line for line in lines if line.startswith('| varied_')]
+  assert len(rows) == 2
+  assert '1,000 (+ 204) | 30.00 | 0.9000 | 0.0500 | 31.00 | 29.00' in rows[1]
