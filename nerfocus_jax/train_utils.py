@@ -247,8 +247,9 @@ def create_train_step(
     with_ids = batching.needs_image_ids(config)
     if with_ids and data.image_ids is None:
       raise ValueError(
-        'Config.learn_focus and Config.per_image_exposure need '
-        'TrainData.image_ids'
+        'per-image parameters (Config.learn_focus, '
+        'Config.per_image_exposure) need TrainData.image_ids: build the '
+        'data with batching.make_train_data and the same config'
       )
     batch = batching.gather_batch(data, kernel, indices, sharded_mesh, with_ids)
     split_key = None
