@@ -105,6 +105,15 @@ CONFIGS = {
   'grid_cross_section': DEFAULT.plus(_gin('fields/grid_cross_section.gin')),
   # The finest level at 2 cells per pixel (Grid.cells_per_pixel).
   'grid_nyquist': DEFAULT.plus(_gin('fields/grid_nyquist.gin')),
+  # ... with a table of up to 2^17 rows, and wide cones multisampled too.
+  'grid_nyquist_table17': DEFAULT.plus(
+    _gin('fields/grid_nyquist.gin'), _gin('fields/grid_table17.gin')
+  ),
+  'grid_nyquist_table17_wide': DEFAULT.plus(
+    _gin('fields/grid_nyquist.gin'),
+    _gin('fields/grid_table17.gin'),
+    _gin('fields/grid_wide.gin'),
+  ),
   # The coarse pass a density-only proposal grid (Model.coarse_field).
   'grid_proposal': DEFAULT.plus(_gin('fields/grid_proposal.gin')),
   # The proposal's density bounded over a wide cone's cross-section.
