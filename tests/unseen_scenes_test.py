@@ -204,9 +204,9 @@ def test_splits_come_from_the_validation_set(unseen, tmp_path):
     'tune_sound': ['a'],
     'test_sound': ['c'],
   }
-  for split in ('tune', 'test'):
-    sound = set(shipped[f'{split}_sound'])
-    assert sound < set(shipped[split]) and not sound & {'object_6', 'object_8'}
+  # The shipped set has no defective scene since the backdrop scenes were
+  # rendered again with a cyclorama (docs/scenes.md).
+  assert 'tune_sound' not in shipped and 'test_sound' not in shipped
 
 
 def test_split_summaries_mean_over_each_splits_scenes(unseen):
