@@ -83,20 +83,34 @@ def model_signature(
   return mlp_values
 
 
+def _saved_count(train_dir: str, key: str, holds: str, setting: str) -> int:
+  """A per-image count from train_dir's signature (holds: what it counts).
+
+  Raises:
+    CheckpointError: the run's signature does not record it.
+  """
+  path = os.path.join(train_dir, SIGNATURE_FILE)
+  saved = utils.load_json(path) if os.path.isfile(path) else {}
+  if key not in saved:
+    raise CheckpointError(
+      f'{train_dir} holds no {holds}, but {setting} is set (use the '
+      "run's own config)"
+    )
+  return int(saved[key])
+
+
 def saved_num_focus_images(train_dir: str) -> int:
   """How many learned focus distances train_dir's checkpoints hold.
 
   Raises:
     CheckpointError: the run's signature does not record them.
   """
-  path = os.path.join(train_dir, SIGNATURE_FILE)
-  saved = utils.load_json(path) if os.path.isfile(path) else {}
-  if FOCUS_IMAGES_KEY not in saved:
-    raise CheckpointError(
-      f'{train_dir} holds no learned focus distances, but '
-      "Config.learn_focus is set (use the run's own config)"
-    )
-  return int(saved[FOCUS_IMAGES_KEY])
+  return _saved_count(
+    train_dir,
+    FOCUS_IMAGES_KEY,
+    'learned focus distances',
+    'Config.learn_focus',
+  )
 
 
 def saved_num_exposure_images(train_dir: str) -> int:
@@ -105,14 +119,12 @@ def saved_num_exposure_images(train_dir: str) -> int:
   Raises:
     CheckpointError: the run's signature does not record them.
   """
-  path = os.path.join(train_dir, SIGNATURE_FILE)
-  saved = utils.load_json(path) if os.path.isfile(path) else {}
-  if EXPOSURE_IMAGES_KEY not in saved:
-    raise CheckpointError(
-      f'{train_dir} holds no per-image colour corrections, but '
-      "Config.per_image_exposure is set (use the run's own config)"
-    )
-  return int(saved[EXPOSURE_IMAGES_KEY])
+  return _saved_count(
+    train_dir,
+    EXPOSURE_IMAGES_KEY,
+    'per-image colour corrections',
+    'Config.per_image_exposure',
+  )
 
 
 def check_compatible(
