@@ -109,6 +109,13 @@ CONFIGS = {
   'grid_nyquist_table17': DEFAULT.plus(
     _gin('fields/grid_nyquist.gin'), _gin('fields/grid_table17.gin')
   ),
+  # Wide cones read no fine level (Grid.downweighting = 'gaussian').
+  'grid_prefilter': DEFAULT.plus(_gin('fields/grid_prefilter.gin')),
+  'grid_nyquist_table17_prefilter': DEFAULT.plus(
+    _gin('fields/grid_nyquist.gin'),
+    _gin('fields/grid_table17.gin'),
+    _gin('fields/grid_prefilter.gin'),
+  ),
   'grid_nyquist_table17_wide': DEFAULT.plus(
     _gin('fields/grid_nyquist.gin'),
     _gin('fields/grid_table17.gin'),

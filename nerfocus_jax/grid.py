@@ -35,6 +35,12 @@ MULTISAMPLE_COUNTS = (1, 6)
 # deviation of its Gaussian over the three axes (gaussian_scale), or by its
 # cross-section's alone (cones.cross_section_scale).
 MEANS_SCALES = ('rms', 'cross_section')
+# How level l's features are weighted by a point's standard deviation s:
+# Zip-NeRF's erf (the fraction of the Gaussian inside a cell, decaying as
+# 1 / (s n) once s n > 1), or 'gaussian', the attenuation of a sinusoid at a
+# quarter of the level's sample rate (decaying as exp(-s^2 n^2)); see
+# downweights.
+DOWNWEIGHTINGS = ('erf', 'gaussian')
 # Indices are int32: a table of more entries cannot be addressed.
 MAX_ENTRIES = 2**31 - 1
 
@@ -267,22 +273,45 @@ def interpolate(
   return _weighted_read(table, x, ones, layout)
 
 
-def downweights(scale: jax.Array, resolutions: tuple[int, ...]) -> jax.Array:
-  """Zip-NeRF's per-level weights erf(1 / sqrt(8 s^2 n^2)) (Eq. 9).
+def downweights(
+  scale: jax.Array, resolutions: tuple[int, ...], kind: str = 'erf'
+) -> jax.Array:
+  """Per-level weights of a point's features by its Gaussian's size.
 
-  The fraction of an isotropic Gaussian of standard deviation s inside a
-  cube of side 1 / n centred on its mean, per axis: -> 1 for s << 1 / n,
-  -> 0 for s >> 1 / n.
+  'erf': Zip-NeRF's erf(1 / sqrt(8 s^2 n^2)) (Eq. 9), the fraction of an
+  isotropic Gaussian of standard deviation s inside a cube of side 1 / n
+  centred on its mean, per axis: -> 1 for s << 1 / n, ~ 0.2 / (s n) for
+  s >> 1 / n, so a frustum many cells wide still reads a tenth or so of a
+  fine level.
+
+  'gaussian': exp(-pi^2 s^2 n^2 / 8), the factor by which a Gaussian of
+  standard deviation s attenuates a sinusoid of n / 4 cycles per unit (a
+  quarter of the level's n samples per unit, half its Nyquist frequency):
+  within 0.1 of erf's weight for s n <= 1, then a prefilter that removes a
+  level the frustum is several cells wide on (7e-3 at s n = 2, 2.7e-9 at 4).
 
   Args:
     scale: [...] standard deviations s in unit box coordinates (>= 0).
     resolutions: the levels' n.
+    kind: one of DOWNWEIGHTINGS.
 
   Returns:
     [..., L] weights in [0, 1].
+
+  Raises:
+    ValueError: an unknown kind.
   """
+  if kind not in DOWNWEIGHTINGS:
+    raise ValueError(
+      f'downweighting must be one of {DOWNWEIGHTINGS}, got {kind!r}'
+    )
   res = jnp.asarray(resolutions, jnp.float32)
   q = jnp.maximum(scale[..., None] * res, _MIN_SCALE_RES)
+  if kind == 'gaussian':
+    # exp(-pi^2 / 8 * 100^2) is 0 in float32; the clamp keeps the
+    # gradient 0 rather than inf * 0 at s = inf.
+    q = jnp.minimum(q, 100.0)
+    return jnp.exp(-(np.pi**2 / 8) * q**2)
   return jax.scipy.special.erf(1 / (np.sqrt(8) * q))
 
 
@@ -305,6 +334,7 @@ def encode(
   layout: GridLayout,
   box_center: jax.Array,
   box_half_size: float,
+  downweighting: str = 'erf',
 ) -> tuple[jax.Array, jax.Array]:
   """Multisampled, downweighted grid features of each frustum.
 
@@ -315,6 +345,7 @@ def encode(
     layout: the GridLayout.
     box_center: [3] the box's centre.
     box_half_size: the box's half side (> 0).
+    downweighting: the levels' weights, one of DOWNWEIGHTINGS (downweights).
 
   Returns:
     features [..., L * F], the mean over the K points of each level's
@@ -326,7 +357,8 @@ def encode(
   x = (points - (jnp.asarray(box_center) - box_half_size)) / side
   inside = jnp.all((x >= 0) & (x <= 1), axis=-1)
   # The mean over the K points folds into the weights of one contraction.
-  w = downweights(scales / side, layout.resolutions) / points.shape[-2]
+  w = downweights(scales / side, layout.resolutions, downweighting)
+  w = w / points.shape[-2]
   feats = _weighted_read(table, jnp.clip(x, 0.0, 1.0), w, layout)
   features = feats.reshape(feats.shape[:-2] + (-1,))
   return features, jnp.mean(inside.astype(features.dtype), axis=-1)

@@ -161,6 +161,10 @@ class Grid(nn.Module):
       (the Gaussian's RMS standard deviation over the three axes, its
       length along the ray included) or 'cross_section' (the standard
       deviation across the ray alone, cones.cross_section_scale).
+    downweighting: how a point's features are weighted per level by its
+      standard deviation: 'erf' (Zip-NeRF's) or 'gaussian' (a prefilter
+      that removes the levels a wide cone spans several cells of;
+      grid.downweights).
     multisample_wide_only: multisample only batches that hold a wide cone
       (a P-training kernel wider than one pixel, or a lens with aperture
       > 0) and read the sharp ones at the frustum means; a lax.cond picks
@@ -184,6 +188,7 @@ class Grid(nn.Module):
   num_multisamples: int = 6
   coarse_multisamples: Optional[int] = None
   means_scale: str = 'rms'
+  downweighting: str = 'erf'
   multisample_wide_only: bool = False
   scale_mult: float = 0.5
   init_range: float = 1e-4
@@ -201,6 +206,11 @@ class Grid(nn.Module):
       raise ValueError(
         f'Grid.means_scale must be one of {grid.MEANS_SCALES}, '
         f'got {self.means_scale!r}'
+      )
+    if self.downweighting not in grid.DOWNWEIGHTINGS:
+      raise ValueError(
+        f'Grid.downweighting must be one of {grid.DOWNWEIGHTINGS}, '
+        f'got {self.downweighting!r}'
       )
     if not self.box_half_size > 0:
       raise ValueError(
@@ -256,7 +266,13 @@ class Grid(nn.Module):
 
     def read(points, scales):
       return grid.encode(
-        self.table, points, scales, self.layout, box_center, self.box_half_size
+        self.table,
+        points,
+        scales,
+        self.layout,
+        box_center,
+        self.box_half_size,
+        self.downweighting,
       )
 
     def at_means():

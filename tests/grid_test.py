@@ -167,12 +167,42 @@ def test_downweights_limits():
   )
 
 
+@pytest.mark.parametrize('kind', grid.DOWNWEIGHTINGS)
 @pytest.mark.parametrize('scale', [0.0, 1e-10, 1e-3, 1.0, 1e10, np.inf])
-def test_downweights_finite_gradients(scale):
-  g = jax.grad(lambda s: jnp.sum(grid.downweights(s, (16, 256))))(
+def test_downweights_finite_gradients(scale, kind):
+  g = jax.grad(lambda s: jnp.sum(grid.downweights(s, (16, 256), kind)))(
     jnp.float32(scale)
   )
   assert np.isfinite(g)
+
+
+def test_gaussian_downweights_are_a_sinusoids_attenuation():
+  # Monte-Carlo: the mean of cos(2 pi f x) over x ~ N(0, s^2), f = n / 4.
+  rng = np.random.default_rng(0)
+  z = rng.standard_normal(400_000)
+  res = (16, 64, 256)
+  for s in (0.001, 0.004, 0.01):
+    w = np.asarray(grid.downweights(jnp.float32(s), res, 'gaussian'))
+    mc = [np.mean(np.cos(2 * np.pi * (n / 4) * s * z)) for n in res]
+    np.testing.assert_allclose(w, mc, atol=5e-3)
+
+
+def test_gaussian_downweights_track_erf_then_fall_faster():
+  q = np.linspace(0.0, 1.0, 201, dtype=np.float32)
+  erf = np.asarray(grid.downweights(jnp.asarray(q), (1,), 'erf'))[:, 0]
+  gauss = np.asarray(grid.downweights(jnp.asarray(q), (1,), 'gaussian'))
+  np.testing.assert_allclose(gauss[:, 0], erf, atol=0.1)
+  wide = jnp.asarray([2.0, 4.0, 1e10])
+  erf_wide = np.asarray(grid.downweights(wide, (1,), 'erf'))[:, 0]
+  gauss_wide = np.asarray(grid.downweights(wide, (1,), 'gaussian'))[:, 0]
+  assert np.all(erf_wide[:2] > 0.09)
+  assert gauss_wide[0] < 1e-2 and gauss_wide[1] < 1e-8
+  assert np.all(gauss_wide >= 0)
+
+
+def test_downweights_refuse_an_unknown_kind():
+  with pytest.raises(ValueError, match='downweighting must be one of'):
+    grid.downweights(jnp.float32(0.1), (16,), 'box')
 
 
 _ANALYTIC_LAYOUT = grid.make_layout(4, 20, 1, 8, 64)

@@ -397,6 +397,33 @@ def test_means_scale_selects_the_downweighting(debug_config):
     train_utils.create_train_state(jax.random.PRNGKey(0), test, config)
 
 
+def test_downweighting_selects_the_levels_weights(debug_config):
+  """Grid.downweighting = 'gaussian' reads a sharp cone much as 'erf' does
+  and a wide one (a lens) differently, since it drops the fine levels that
+  erf still reads a tenth of; a bad name is an error."""
+  means = 'Grid.num_multisamples = 1'
+  renders = _variant_renders(
+    debug_config,
+    {
+      name: (means, f"Grid.downweighting = '{name}'")
+      for name in grid.DOWNWEIGHTINGS
+    },
+    aperture=1.0,
+  )
+  diff = {
+    batch: np.abs(renders['erf'][batch] - renders['gaussian'][batch]).max()
+    for batch in ('sharp', 'lens')
+  }
+  assert diff['lens'] > 1e-3
+  assert diff['lens'] > diff['sharp']
+  config = debug_config(
+    *_SMALL_GRID_BINDINGS, means, "Grid.downweighting = 'box'"
+  )
+  test = datasets.load_dataset('test', config)
+  with pytest.raises(ValueError, match='Grid.downweighting must be one of'):
+    train_utils.create_train_state(jax.random.PRNGKey(0), test, config)
+
+
 def test_broadcast_concat_dense_is_dense_of_the_concatenation():
   """The view layer adds its per-ray half once per ray: the same parameters
   (names, shapes, initial values) and outputs as nn.Dense over
