@@ -16,6 +16,7 @@ MODULE_ORDER = (
   'lens',
   'lens_units',
   'coord',
+  'contraction',
   'cones',
   'render',
   'camera_utils',
