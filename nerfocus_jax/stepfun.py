@@ -14,6 +14,20 @@ import jax.numpy as jnp
 _EPS = jnp.finfo(jnp.float32).eps
 
 
+def _jitter(rng: jax.Array, x: jax.Array) -> jax.Array:
+  """Stratifies sorted endpoints x [..., n + 1] with a PRNG key.
+
+  Each endpoint is drawn uniformly between its neighbours' midpoints (the
+  first and last between themselves and their midpoint), so the result
+  stays sorted and inside [x[..., 0], x[..., -1]].
+  """
+  mids = 0.5 * (x[..., 1:] + x[..., :-1])
+  upper = jnp.concatenate([mids, x[..., -1:]], axis=-1)
+  lower = jnp.concatenate([x[..., :1], mids], axis=-1)
+  u = jax.random.uniform(rng, x.shape)
+  return lower + (upper - lower) * u
+
+
 def sample_intervals(
   rng: Optional[jax.Array],
   near: jax.Array,
@@ -22,6 +36,12 @@ def sample_intervals(
   lindisp: bool = False,
 ) -> jax.Array:
   """Stratified interval endpoints between near and far.
+
+  With lindisp the endpoints are spaced (and jittered) uniformly in
+  s = 1 / t between 1 / near and 1 / far, mip-NeRF 360's g(t) = 1 / t:
+  intervals grow as t^2, so a far bound of 1e3 or 1e6 scene units costs no
+  more samples than 1e2. It needs near > 0 (a zero near bound is floored
+  at float32 eps, putting nearly every endpoint next to the camera).
 
   Args:
     rng: a PRNG key for jittering the endpoints, or None for evenly spaced
@@ -35,22 +55,23 @@ def sample_intervals(
     tdist: [..., num_samples + 1] sorted endpoints in [near, far].
   """
   s = jnp.linspace(0.0, 1.0, num_samples + 1)
-  if lindisp:
-    # Guard the disparity of a zero near bound.
-    inv_near = 1 / jnp.maximum(near, _EPS)
-    inv_far = 1 / jnp.maximum(far, _EPS)
-    tdist = 1 / (inv_near * (1 - s) + inv_far * s)
-  else:
+  if not lindisp:
     tdist = near * (1 - s) + far * s
-  tdist = jnp.broadcast_to(tdist, near.shape[:-1] + (num_samples + 1,))
-  if rng is None:
-    return tdist
-  # Jitter every endpoint inside the interval between its neighbours' mids.
-  mids = 0.5 * (tdist[..., 1:] + tdist[..., :-1])
-  upper = jnp.concatenate([mids, tdist[..., -1:]], axis=-1)
-  lower = jnp.concatenate([tdist[..., :1], mids], axis=-1)
-  u = jax.random.uniform(rng, tdist.shape)
-  return lower + (upper - lower) * u
+    tdist = jnp.broadcast_to(tdist, near.shape[:-1] + (num_samples + 1,))
+    return tdist if rng is None else _jitter(rng, tdist)
+  s = jnp.broadcast_to(s, near.shape[:-1] + (num_samples + 1,))
+  if rng is not None:
+    # Jittered in s, so every interval is stratified in disparity (in t
+    # the last, widest interval would put its samples near far).
+    s = _jitter(rng, s)
+  # Guard the disparity of a zero near bound.
+  inv_near = 1 / jnp.maximum(near, _EPS)
+  inv_far = 1 / jnp.maximum(far, _EPS)
+  tdist = 1 / (inv_near * (1 - s) + inv_far * s)
+  # The reciprocals round: pin the ends of the range to near and far, and
+  # keep every endpoint inside it.
+  tdist = jnp.where(s <= 0, near, jnp.where(s >= 1, far, tdist))
+  return jnp.clip(tdist, near, far)
 
 
 def blur_weights(w: jax.Array, padding: float) -> jax.Array:

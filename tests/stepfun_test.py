@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from nerfocus_jax import stepfun
 
@@ -22,6 +23,34 @@ def test_sample_intervals_lindisp():
     None, jnp.ones((1, 1)), jnp.full((1, 1), 4.0), 3, lindisp=True
   )
   np.testing.assert_allclose(1 / t[0], np.linspace(1, 0.25, 4), rtol=1e-6)
+
+
+@pytest.mark.parametrize('near,far', [(2.0, 1e3), (0.05, 1e3), (0.5, 1e6)])
+def test_sample_intervals_lindisp_to_a_far_bound(near, far):
+  """Unbounded scenes: uniform in disparity, exactly [near, far], sorted,
+  and the jitter stratifies each interval in disparity."""
+  shape = (2000, 1)
+  near_a, far_a = jnp.full(shape, near), jnp.full(shape, far)
+  n = 16
+  t = stepfun.sample_intervals(None, near_a[:1], far_a[:1], n, lindisp=True)
+  disp = np.linspace(1 / near, 1 / far, n + 1)
+  np.testing.assert_allclose(1 / np.float64(t[0]), disp, rtol=1e-5)
+  assert float(t[0, 0]) == np.float32(near)
+  assert float(t[0, -1]) == np.float32(far)
+  tj = np.asarray(
+    stepfun.sample_intervals(
+      jax.random.PRNGKey(0), near_a, far_a, n, lindisp=True
+    )
+  )
+  assert np.all(np.isfinite(tj)) and np.all(np.diff(tj, axis=-1) >= 0)
+  assert np.all((tj >= np.float32(near)) & (tj <= np.float32(far)))
+  # The last endpoint is uniform in disparity between the last mid and
+  # 1 / far (in depth, its mean would sit near far / 2 instead).
+  mid = 0.5 * (disp[-2] + disp[-1])
+  std_err = (mid - disp[-1]) / np.sqrt(12 * shape[0])
+  np.testing.assert_allclose(
+    np.mean(1 / np.float64(tj[:, -1])), 0.5 * (mid + disp[-1]), atol=5 * std_err
+  )
 
 
 def test_sample_pdf_matches_target_cdf():
