@@ -263,7 +263,8 @@ def _size_grid_for(
   Args:
     dataset: the training split (its cameras, bounds and ray radii).
     config: the run configuration (use_ndc).
-    model: an unbound gin-configured models.Model (its ray_shape).
+    model: an unbound gin-configured models.Model (its ray_shape and
+      contraction).
     grid: an unbound gin-configured models.Grid (the rule's options).
 
   Returns:
@@ -289,6 +290,7 @@ def _size_grid_for(
     table_factor=grid.table_factor,
     cells_per_pixel=grid.cells_per_pixel,
     pixel_spacing=spacing,
+    contract=model.contraction,
   )
   if jax.process_count() > 1:
     flat = np.array(

@@ -7,10 +7,18 @@ The rule, from explicit scene quantities (no gin, no files):
   a camera, so content towards a camera is at most that far from the
   centre. If that is not positive (cameras not around the content), the
   half side is max_i |c_i - centre| + far, the reach of every ray.
+  Contracted (Model.contraction = 'mipnerf360', unbounded metric scenes
+  whose foreground is in the unit ball): the fixed cube [-2, 2]^3 around
+  the radius-2 ball that the contraction maps all of space into, whatever
+  the cameras and far are.
 * finest resolution: c cells per pixel spacing at the nearest depth in the
   box, n_max = ceil(2 h c / spacing) and at least min_resolution. At depth
   t_min = max(near, the nearest camera's distance to the box) a cone's
   spacing is s t_min (a cylinder's, in NDC, s), s the spacing at unit depth.
+  Contracted, t_min = max(near, the nearest camera's distance to the unit
+  ball): the contraction is the identity in the ball, so the foreground's
+  finest footprint is the same in contracted space; outside the ball it
+  shrinks the footprint (the background gets fewer cells).
   With cells_per_pixel = None (one cell per pixel), s is sqrt(3) times
   mip-NeRF's base radius (r0 = dx 2 / sqrt(12)): the mean of the two pixel
   spacings. With cells_per_pixel = c, s is the finest spacing of the
@@ -33,6 +41,7 @@ from typing import Optional
 import numpy as np
 
 from nerfocus_jax import cones
+from nerfocus_jax import contraction
 
 # The Grid settings a sizing binds (models.Grid attributes).
 SIZED_KEYS = (
@@ -112,6 +121,28 @@ def metric_box(
   return center, half, t_min
 
 
+def contracted_box(
+  camera_centers: np.ndarray, near: float
+) -> tuple[np.ndarray, float, float]:
+  """The box of a contracted scene and the nearest depth in the unit ball.
+
+  Args:
+    camera_centers: [N, 3] camera positions (the foreground in the unit
+      ball about the origin).
+    near: near bound on depth.
+
+  Returns:
+    centre [3] and half side of contraction's fixed box, and t_min, the
+    nearest camera's distance to the unit ball (0 inside it) but at least
+    near.
+  """
+  centers = np.asarray(camera_centers, np.float64).reshape(-1, 3)
+  to_ball = np.maximum(np.linalg.norm(centers, axis=-1) - 1, 0.0)
+  t_min = max(near, float(to_ball.min()))
+  center = np.asarray(contraction.CONTRACTED_BOX_CENTER, np.float64)
+  return center, contraction.CONTRACTED_BOX_HALF_SIZE, t_min
+
+
 def _median_step(x: np.ndarray, axis: int) -> float:
   """Median distance between neighbours of an [..., H, W, 3] grid of points."""
   steps = np.linalg.norm(np.diff(x, axis=axis), axis=-1)
@@ -157,6 +188,7 @@ def sizing_from_scene(
   table_factor: float = 4.0,
   cells_per_pixel: Optional[float] = None,
   pixel_spacing: Optional[float] = None,
+  contract: str = 'none',
 ) -> dict[str, Any]:
   """Sizes a grid by the scene (the module docstring states the rule).
 
@@ -174,12 +206,14 @@ def sizing_from_scene(
     cells_per_pixel: finest cells per pixel spacing (then pixel_spacing is
       needed), or None: one per mean spacing, sqrt(3) min_radius.
     pixel_spacing: finest_pixel_spacing of the training rays.
+    contract: Model.contraction, one of contraction.CONTRACTIONS; other
+      than 'none' it needs metric rays (not use_ndc).
 
   Returns:
     A dict with box_center (a tuple), box_half_size, max_resolution,
     log2_table_size (SIZED_KEYS), and for the log the table_factor, the
     intermediate t_min and cell (the finest cell's side) and, where given,
-    cells_per_pixel and pixel_spacing.
+    cells_per_pixel, pixel_spacing and the contraction.
   """
   if ray_shape not in cones.RAY_SHAPES:
     raise ValueError(
@@ -187,8 +221,16 @@ def sizing_from_scene(
     )
   if min_radius <= 0:
     raise ValueError(f'grid sizing needs a pixel radius > 0, got {min_radius}')
+  contraction.check_contraction(contract)
+  if contract != 'none' and use_ndc:
+    raise ValueError(
+      f'contraction {contract!r} contracts metric scenes: it cannot be used '
+      'with NDC rays (Config.use_ndc)'
+    )
   if use_ndc:
     center, half, t_min = np.zeros(3), 1.0, 1.0
+  elif contract != 'none':
+    center, half, t_min = contracted_box(camera_centers, near)
   else:
     center, half, t_min = metric_box(camera_centers, camera_axes, near, far)
   if ray_shape == 'cylinder':
@@ -216,6 +258,8 @@ def sizing_from_scene(
   }
   if cells_per_pixel is not None:
     sizing.update(cells_per_pixel=cells_per_pixel, pixel_spacing=pixel_spacing)
+  if contract != 'none':
+    sizing['contraction'] = contract
   return sizing
 
 
@@ -229,8 +273,10 @@ def sizing_bindings(sizing: dict[str, Any]) -> dict[str, Any]:
 
 def describe(sizing: dict[str, Any]) -> str:
   """One line for the log: the box, the finest cell and the table."""
+  contracted = sizing.get('contraction', 'none')
   return (
-    'box centre '
+    ('' if contracted == 'none' else f'{contracted} contracted ')
+    + 'box centre '
     f'({", ".join(f"{c:.3g}" for c in sizing["box_center"])}), half side '
     f'{sizing["box_half_size"]:.4g}; finest cell '
     f'{sizing.get("cell", float("nan")):.3g} at depth '

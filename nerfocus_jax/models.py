@@ -1,7 +1,9 @@
 """The NeRFocus model: a field queried on thin-lens composite cones.
 
 The field is mip-NeRF's MLP on integrated (or plain) positional encodings,
-or a small MLP head on a scale-aware hash grid (grid.py).
+or a small MLP head on a scale-aware hash grid (grid.py). For unbounded
+scenes the field can be read in mip-NeRF 360's contracted space
+(Model.contraction, contraction.py).
 """
 
 from typing import Any
@@ -13,6 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from nerfocus_jax import cones
+from nerfocus_jax import contraction
 from nerfocus_jax import coord
 from nerfocus_jax import grid
 from nerfocus_jax import lens
@@ -243,6 +246,7 @@ class Grid(nn.Module):
     gaussians: tuple[jax.Array, jax.Array],
     is_coarse: bool = False,
     wide: Optional[jax.Array] = None,
+    contract: str = 'none',
   ) -> tuple[jax.Array, jax.Array]:
     """Features of each frustum, and the part of it inside the box.
 
@@ -255,6 +259,11 @@ class Grid(nn.Module):
       is_coarse: a coarse level (static; see coarse_multisamples).
       wide: a scalar bool, whether the batch holds a wide cone (read with
         multisample_wide_only), or None.
+      contract: one of contraction.CONTRACTIONS (static): with
+        'mipnerf360' every point read (a frustum's mean or each
+        multisample) and its standard deviation are contracted by its own
+        Jacobian (contraction.contract_points_and_scales) and the box is
+        then in contracted space.
 
     Returns:
       features [..., n, L * F] and inside [..., n] in [0, 1].
@@ -265,6 +274,8 @@ class Grid(nn.Module):
     box_center = jnp.asarray(self.box_center, jnp.float32)
 
     def read(points, scales):
+      if contract != 'none':
+        points, scales = contraction.contract_points_and_scales(points, scales)
       return grid.encode(
         self.table,
         points,
@@ -412,6 +423,15 @@ class Model(nn.Module):
       the MLP or coarse MLP, trained by the colour loss, mip-NeRF) or
       'proposal_grid' (a ProposalGrid over the grid's box, trained by the
       interlevel loss; encoding 'grid' only).
+    contraction: where the field is read: 'none' (world space, or NDC)
+      or 'mipnerf360' (mip-NeRF 360's contraction of unbounded metric
+      scenes whose foreground is in the unit ball, contraction.py): the
+      frustums are made in world space, and the field reads contracted
+      Gaussians (IPE: the linearised means and covariances, PE: the
+      means; the grid and the proposal grid: each point and its
+      isotropic scale), in the box [-2, 2]^3 (the grid's box must be that
+      one; the grid sizing binds it). Metric rays only (not NDC).
+      gin_configs/unbounded.gin turns it on.
     white_bkgd: composite onto white (set from Config).
     focal_length: focus breathing focal length (world units) or None (set
       from Config).
@@ -429,6 +449,7 @@ class Model(nn.Module):
   coarse_net_depth: int = 0
   coarse_net_width: int = 0
   coarse_field: str = 'mlp'
+  contraction: str = 'none'
   white_bkgd: bool = True
   focal_length: Optional[float] = None
 
@@ -462,8 +483,25 @@ class Model(nn.Module):
         "Model.coarse_field = 'proposal_grid' needs Model.encoding = 'grid' "
         "(it covers the grid's box)"
       )
+    if self.contraction not in contraction.CONTRACTIONS:
+      raise ValueError(
+        f'Model.contraction must be one of {contraction.CONTRACTIONS}, got '
+        f'{self.contraction!r}'
+      )
     self.mlp = MLP(name='mlp')
     self.grid = Grid(name='grid') if self.encoding == 'grid' else None
+    if self.grid is not None and self.contraction != 'none':
+      box = (tuple(self.grid.box_center), self.grid.box_half_size)
+      wanted = (
+        contraction.CONTRACTED_BOX_CENTER,
+        contraction.CONTRACTED_BOX_HALF_SIZE,
+      )
+      if box != wanted:
+        raise ValueError(
+          f'Model.contraction = {self.contraction!r} reads the grid in '
+          f'contracted space: Grid.box_center must be {wanted[0]} and '
+          f'Grid.box_half_size {wanted[1]}, got {box[0]} and {box[1]}'
+        )
     self.proposal = None
     if self.coarse_field == 'proposal_grid' and len(self.num_samples) > 1:
       self.proposal = ProposalGrid(name='proposal')
@@ -500,8 +538,17 @@ class Model(nn.Module):
     )
     if self.encoding == 'grid':
       return self.grid(
-        rng, tdist, rays, profile, (means, covs), is_coarse, wide
+        rng,
+        tdist,
+        rays,
+        profile,
+        (means, covs),
+        is_coarse,
+        wide,
+        self.contraction,
       )
+    if self.contraction != 'none':
+      means, covs = contraction.contract_gaussians(means, covs)
     if self.encoding == 'ipe':
       x = coord.integrated_pos_enc(
         means, covs, self.min_deg_point, self.max_deg_point
@@ -540,16 +587,21 @@ class Model(nn.Module):
 
     Its density is read at each interval's midpoint on the ray's axis,
     bounded over the composite cone's cross-section there (ProposalGrid),
-    and the weights bound those of any density between the bounds.
+    and the weights bound those of any density between the bounds. With
+    a contraction the points and the radii are contracted (the radius by
+    the isotropic |det J|^(1/3)).
     """
     t_mids = 0.5 * (tdist[..., 1:] + tdist[..., :-1])
     points = (
       rays.origins[..., None, :]
       + rays.directions[..., None, :] * t_mids[..., None]
     )
+    radii = cones.composite_radius(t_mids, profile)
+    if self.contraction != 'none':
+      points, radii = contraction.contract_points_and_scales(points, radii)
     density_max, density_min = self.proposal(
       points,
-      cones.composite_radius(t_mids, profile),
+      radii,
       jnp.asarray(self.grid.box_center, jnp.float32),
       self.grid.box_half_size,
     )

@@ -112,3 +112,38 @@ def test_two_cells_per_pixel_sample_one_pixel_stripes_at_nyquist():
   assert ndc['max_resolution'] == 320
   with pytest.raises(ValueError, match='pixel spacing'):
     grid_sizing.sizing_from_scene(*args, cells_per_pixel=2.0)
+
+
+def test_contracted_sizing_uses_the_fixed_box_and_the_unit_ball():
+  """Contraction: the box is [-2, 2]^3 whatever the cameras and far; the
+  finest cell is the pixel footprint where the rays reach the unit ball."""
+  # Off-centre cameras at distance 5 and 7 from the origin, a huge far.
+  centers = np.array([[5.0, 0.0, 0.0], [0.0, 7.0, 0.0], [3.0, 3.0, 3.0]])
+  r0 = 2 / np.sqrt(12) / 100  # 100 px across a unit-focal image
+  args = (centers, -centers, 0.5, 1e3, r0, 'cone', False, 16, 30)
+  sizing = grid_sizing.sizing_from_scene(*args, contract='mipnerf360')
+  assert sizing['box_center'] == (0.0, 0.0, 0.0)
+  assert sizing['box_half_size'] == 2.0
+  # The nearest camera is 5 from the origin, 4 from the unit ball; cells of
+  # one pixel spacing (1 / 100 at unit depth) at depth 4 over a side of 4.
+  np.testing.assert_allclose(sizing['t_min'], 4.0)
+  assert sizing['max_resolution'] == int(np.ceil(4 / (4 / 100)))
+  assert sizing['contraction'] == 'mipnerf360'
+  assert 'mipnerf360 contracted box' in grid_sizing.describe(sizing)
+  # Without contraction the box is the cameras' (farthest camera - near).
+  plain = grid_sizing.sizing_from_scene(*args)
+  np.testing.assert_allclose(plain['box_half_size'], 7 - 0.5, rtol=1e-6)
+  assert 'contraction' not in plain
+  # Cameras inside the unit ball: the footprint at the near bound.
+  inside = grid_sizing.sizing_from_scene(
+    0.1 * centers, -centers, 0.5, 1e3, r0, 'cone', False, 16, 30,
+    contract='mipnerf360',
+  )  # fmt: skip
+  np.testing.assert_allclose(inside['t_min'], 0.5)
+  with pytest.raises(ValueError, match='NDC'):
+    grid_sizing.sizing_from_scene(
+      centers, -centers, 0.0, 1.0, r0, 'cylinder', True, 16, 14,
+      contract='mipnerf360',
+    )  # fmt: skip
+  with pytest.raises(ValueError, match='contraction must be one of'):
+    grid_sizing.sizing_from_scene(*args, contract='zipnerf')

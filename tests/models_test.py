@@ -689,3 +689,124 @@ def test_proposal_loss_gradients_are_finite_for_wide_cones(debug_config):
     value, g = jax.value_and_grad(loss)(table)
     assert float(value) > 0 and np.all(np.isfinite(g))
     assert np.abs(np.asarray(g)).max() > 0
+
+
+_PROPOSAL_BINDINGS = (
+  *_GRID_BINDINGS,
+  "Model.coarse_field = 'proposal_grid'",
+  'ProposalGrid.resolution = 8',
+)
+
+
+@pytest.mark.parametrize(
+  'bindings', [(), _PROPOSAL_BINDINGS], ids=['ipe', 'grid_proposal']
+)
+def test_contraction_default_renders_unchanged(debug_config, bindings):
+  """Model.contraction absent and bound to its default 'none' give the same
+  parameters and bit-for-bit the same renders."""
+  renders = []
+  for extra in ((), ("Model.contraction = 'none'",)):
+    config = debug_config(*bindings, *extra)
+    dataset = datasets.load_dataset('test', config)
+    model, state, _ = _grid_state(config, dataset)
+    assert model.contraction == 'none'
+    rays = jax.tree.map(lambda x: x.reshape(-1, x.shape[-1])[:32], dataset.rays)
+    outs = model.apply(
+      {'params': state.params}, jax.random.PRNGKey(3), rays, jnp.ones((1, 1))
+    )
+    renders.append((state.params, outs))
+  for a, b in zip(*map(jax.tree.leaves, renders), strict=True):
+    np.testing.assert_array_equal(a, b)
+
+
+def test_contraction_changes_the_reads_and_stays_finite(model_and_rays):
+  """The debug scene's samples lie outside the unit ball, so contracting
+  them changes the render; renders and gradients stay finite."""
+  model, params, rays = model_and_rays
+  plain = model.apply({'params': params}, None, rays, jnp.ones((1, 1)))[-1]
+  contracted = model.clone(contraction='mipnerf360')
+  out = contracted.apply({'params': params}, None, rays, jnp.ones((1, 1)))[-1]
+  assert np.abs(np.asarray(out['rgb'] - plain['rgb'])).max() > 1e-4
+
+  def loss(p):
+    outs = contracted.apply({'params': p}, jax.random.PRNGKey(0), rays, 1.0)
+    return jnp.mean(outs[-1]['rgb'] ** 2)
+
+  grads = jax.grad(loss)(params)
+  assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grads))
+  with pytest.raises(ValueError, match='Model.contraction must be one of'):
+    model.clone(contraction='zipnerf').apply({'params': params}, None, rays, 1)
+
+
+def test_contraction_needs_the_contracted_grid_box(debug_config):
+  config = debug_config(
+    *_GRID_BINDINGS,
+    "Model.contraction = 'mipnerf360'",
+    'Grid.scene_sized = False',
+    'Grid.box_half_size = 1.5',
+  )
+  dataset = datasets.load_dataset('test', config)
+  with pytest.raises(ValueError, match='Grid.box_half_size 2.0'):
+    train_utils.create_train_state(jax.random.PRNGKey(0), dataset, config)
+
+
+DEBUG_GIN = os.path.join(configs.REPO_DIR, 'gin_configs', 'debug.gin')
+UNBOUNDED_GIN = os.path.join(configs.REPO_DIR, 'gin_configs', 'unbounded.gin')
+
+
+@pytest.mark.parametrize(
+  'bindings',
+  [
+    (*_GRID_BINDINGS, 'ProposalGrid.resolution = 8'),
+    ("Model.coarse_field = 'mlp'", "Model.encoding = 'ipe'"),
+  ],
+  ids=['grid_proposal', 'ipe'],
+)
+def test_unbounded_gin_trains_a_step_to_a_far_bound(
+  tiny_scene, tmp_path, bindings
+):
+  """debug.gin + unbounded.gin (contraction, disparity sampling, the proposal
+  grid, far 1e3, black background) on the Blender-layout debug scene: one
+  train step with a finite loss and finite gradients."""
+  configs.parse_gin(
+    [DEBUG_GIN, UNBOUNDED_GIN],
+    [*bindings, 'Model.num_samples = (8, 8)'],
+    data_dir=tiny_scene,
+    train_dir=str(tmp_path / 'run'),
+  )
+  config = configs.load_config()
+  assert config.far == 1e3 and not config.white_bkgd
+  dataset = datasets.load_dataset('train', config)
+  np.testing.assert_array_equal(dataset.rays.far, 1e3)
+  model, state, lr_fn = _grid_state(config, dataset)
+  assert model.contraction == 'mipnerf360' and model.lindisp
+  if model.encoding == 'grid':
+    assert 'proposal' in state.params
+    assert gin.query_parameter('Grid.box_half_size') == 2.0
+  rays = jax.tree.map(lambda x: x.reshape(-1, x.shape[-1])[:16], dataset.rays)
+  grads = jax.grad(
+    lambda p: train_utils._batch_loss(
+      p,
+      model,
+      config,
+      (rays, jnp.full((16, 3), 0.5), None, None),
+      (jax.random.PRNGKey(0), None),
+      jnp.ones((1, 1)),
+    )[0]
+  )(state.params)
+  assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grads))
+  step = train_utils.create_train_step(model, config, lr_fn)
+  data = jax.device_put(batching.make_train_data(dataset, config))
+  indices = np.random.default_rng(0).integers(
+    0, data.rays.origins.shape[0], config.batch_size, np.int32
+  )
+  # The step donates the state: keep a host copy.
+  before = [np.asarray(x) for x in jax.tree.leaves(state.params)]
+  state, stats, _ = step(jax.random.PRNGKey(1), state, data, indices)
+  assert int(stats['finite']) == 1 and np.isfinite(float(stats['loss']))
+  assert int(state.step) == 1
+  moved = [
+    np.abs(a - np.asarray(b)).max()
+    for a, b in zip(before, jax.tree.leaves(state.params), strict=True)
+  ]
+  assert max(moved) > 0
