@@ -38,6 +38,7 @@ _SIGNATURE_KEYS = (
   'Model.coarse_net_depth',
   'Model.coarse_net_width',
   'Model.coarse_field',
+  'Model.contraction',
   'ProposalGrid.resolution',
   'Grid.num_levels',
   'Grid.log2_table_size',
