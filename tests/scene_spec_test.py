@@ -413,3 +413,148 @@ def test_option_flags_round_trip():
     'blender', 3, 128, scene_spec.options_from_args(args)
   )
   assert spec['options'] == ALL_OPTIONS['blender']
+
+
+# The walk-around option: an unbounded scene around outward-looking cameras.
+WALK = {'walkaround': True}
+
+
+def _walk_cameras(spec, num, seed):
+  return scene_spec.walkaround_poses(
+    num, np.random.default_rng(seed), spec['walkaround']
+  )
+
+
+@pytest.mark.parametrize('seed', [12, 3, 40])
+def test_walkaround_cameras_stand_inside_and_look_outward(seed):
+  spec = scene_spec.draw_scene('blender', seed, 128, WALK)
+  walk = spec['walkaround']
+  poses = _walk_cameras(spec, 70, seed)
+  headings = []
+  for c2w in poses:
+    np.testing.assert_allclose(
+      c2w[:3, :3].T @ c2w[:3, :3], np.eye(3), atol=1e-9
+    )
+    eye, forward = c2w[:3, 3], -c2w[:3, 2]
+    radius = math.hypot(eye[0], eye[1])
+    lo, hi = walk['ring_radius']
+    assert lo - 1e-9 <= radius <= hi + 1e-9
+    assert walk['eye_height'][0] <= eye[2] <= walk['eye_height'][1]
+    # Away from the axis: the heading is within the yaw offset of the
+    # centre's azimuth, so the axis (at eye height) is behind the camera.
+    cos = forward[:2] @ eye[:2] / (np.linalg.norm(forward[:2]) * radius)
+    assert cos >= math.cos(math.radians(walk['yaw_offset_deg'])) - 1e-9
+    axis_point = np.array([0.0, 0.0, eye[2]])
+    assert (axis_point - eye) @ forward < 0
+    pitch = math.degrees(math.asin(forward[2]))
+    assert walk['pitch_deg'][0] - 1e-6 <= pitch <= walk['pitch_deg'][1] + 1e-6
+    # No roll: the camera's right axis is horizontal.
+    assert abs(c2w[2, 0]) < 1e-9
+    headings.append(math.atan2(forward[1], forward[0]))
+  # Varied directions, all round: no 60 degree sector without a view.
+  degrees = np.sort(np.degrees(headings) % 360)
+  gaps = np.diff(np.append(degrees, degrees[0] + 360))
+  assert gaps.max() < 60, gaps.max()
+  # Even 6 test views go all round (stratified azimuths).
+  test = _walk_cameras(spec, 6, seed + 1)
+  azimuths = np.sort([math.atan2(p[1, 3], p[0, 3]) for p in test])
+  assert np.diff(np.degrees(azimuths)).max() < 2 * 60 + 1e-6
+
+
+@pytest.mark.parametrize('seed', [12, 3, 40])
+def test_walkaround_content_lies_at_several_depths_inside_its_walls(seed):
+  spec = scene_spec.draw_scene('blender', seed, 128, WALK)
+  walk = spec['walkaround']
+  walls = [o for o in spec['objects'] if o['kind'] == 'wall']
+  others = [o for o in spec['objects'] if o['kind'] != 'wall']
+  ranges = {
+    'near': scene_spec.WALK_NEAR_RING,
+    'mid': scene_spec.WALK_MID_RING,
+    'far': scene_spec.WALK_FAR_RING,
+  }
+  counts = dict.fromkeys(ranges, 0)
+  for o in others:
+    distance = math.hypot(*o['location'][:2])
+    ring = [k for k, (lo, hi) in ranges.items() if lo <= distance <= hi]
+    assert ring, (seed, o)
+    counts[ring[0]] += 1
+    # Clear of the cameras' annulus, inside the walls.
+    extent = scene_spec._extent(o)
+    assert distance - extent > walk['ring_radius'][1] + 0.5, (seed, o)
+    assert distance + extent < walk['wall_radius'], (seed, o)
+  assert counts['near'] >= 6 and counts['mid'] >= 4 and counts['far'] >= 4
+  # A closed ring of panels: each spans its side of the polygon.
+  num = scene_spec.WALK_WALL_PANELS
+  assert len(walls) == num
+  side = 2 * walk['wall_radius'] * math.tan(math.pi / num)
+  for wall in walls:
+    x, y, z = wall['location']
+    assert math.hypot(x, y) == pytest.approx(walk['wall_radius'], abs=1e-3)
+    assert wall['size'][0] > side
+    assert z == pytest.approx(0.5 * wall['size'][1], abs=1e-4)
+    # Facing the axis: the upright plane's normal (turned from -y).
+    yaw = wall['rotation'][2]
+    normal = np.array([math.sin(yaw), -math.cos(yaw)])
+    assert normal @ np.array([x, y]) < -0.99 * math.hypot(x, y)
+  # The ground runs under the walls' corners; the far walls stand 10-40
+  # units from the cameras.
+  corner = walk['wall_corner_radius']
+  assert spec['ground']['radius'] > corner
+  assert 10.0 <= walk['wall_radius'] and corner + 1.0 <= 40.0
+
+
+@pytest.mark.parametrize('seed', [12, 3, 40])
+def test_walkaround_sky_is_a_blue_gradient_and_content_what_we_judge(seed):
+  spec = scene_spec.draw_scene('blender', seed, 128, WALK)
+  sky = spec['sky']
+  for color in (sky['horizon_color'], sky['zenith_color']):
+    # Blue, neither white nor black.
+    assert color[2] > color[0] + 0.15 and 0.3 < max(color) < 0.95
+  assert sum(sky['zenith_color']) < sum(sky['horizon_color'])
+  assert spec['lighting']['world_color'] == sky['horizon_color']
+  kinds = {o['kind'] for o in spec['objects']}
+  assert kinds & {'rod', 'wire'}
+  fine = [
+    p['material']['feature_px']
+    for p in scene_spec.scene_parts(spec)
+    if p['material']['pattern'] != 'solid'
+  ]
+  assert min(fine) <= 2.0
+  assert scene_spec.has_glossy(spec)
+  assert spec['floor'] is None and spec['options'] == WALK
+  json.dumps(spec)
+
+
+def test_walkaround_draws_its_own_scene_and_leaves_the_seeds_alone():
+  plain = scene_spec.draw_scene('blender', 12, 128)
+  walk = scene_spec.draw_scene('blender', 12, 128, WALK)
+  assert walk != plain and 'walkaround' not in plain
+  assert scene_spec.draw_scene('blender', 12, 128, WALK) == walk
+  assert scene_spec.draw_scene('blender', 12, 128) == plain
+  # world is the one option it takes; it sets the sky's strength.
+  dark = scene_spec.draw_scene('blender', 12, 128, {**WALK, 'world': 'dark'})
+  assert dark['objects'] == walk['objects']
+  assert dark['lighting']['world_strength'] < 0.05
+
+
+@pytest.mark.parametrize(
+  'layout, options, match',
+  [
+    ('llff', WALK, 'walkaround is a scene of the blender layout'),
+    ('blender', {**WALK, 'backdrop': True}, 'walkaround draws its own'),
+    ('blender', {**WALK, 'fine_px': 1.0}, 'walkaround draws its own'),
+    ('blender', {**WALK, 'labels': 1}, 'walkaround draws its own'),
+  ],
+)
+def test_bad_walkaround_options_are_one_line_errors(layout, options, match):
+  with pytest.raises(scene_spec.SpecError, match=match):
+    scene_spec.draw_scene(layout, 1, 128, options)
+
+
+def test_walkaround_flag_round_trips():
+  import argparse
+
+  parser = argparse.ArgumentParser()
+  scene_spec.add_option_flags(parser)
+  args = parser.parse_args(['--walkaround'])
+  assert scene_spec.options_from_args(args) == WALK

@@ -79,6 +79,10 @@ FOCUS_NEAR = 'focus_near'
 FOCUS_FAR = 'focus_far'
 LARGE_APERTURE = 'large_aperture'
 MAX_COC_PX = {FOCUS_NEAR: 7.0, FOCUS_FAR: 7.0, LARGE_APERTURE: 12.0}
+# A walk-around scene's recommended bounds: near this fraction of the
+# nearest depth any view sees, far this multiple of the farthest.
+WALK_NEAR_MARGIN = 0.9
+WALK_FAR_MARGIN = 1.5
 # Cycles writes this depth where a ray hits nothing.
 _BACKGROUND_DEPTH = 1e9
 LLFF_HOLD = 8
@@ -667,21 +671,24 @@ def random_train_lens(
   }
 
 
-def _render_train_view(scene, cam, args, png_path, fx, rng) -> dict | None:
-  """Renders one training view; returns its lens (None: a pinhole)."""
+def _render_train_view(
+  scene, cam, args, png_path, fx, rng
+) -> tuple[dict | None, np.ndarray]:
+  """Renders one training view; returns its lens (None: a pinhole), depth."""
+  rgba = not is_walkaround(args)
   if args.train_lens == 'none':
     set_lens(cam, 0.0, 1.0)
-    render(scene, png_path, True)
-    return None
+    _, depth = render(scene, png_path, rgba)
+    return None, depth
   # A cheap pinhole pass finds the view's depth range for the lens draw.
   set_lens(cam, 0.0, 1.0)
   scene.cycles.samples = 4
-  _, depth = render(scene, None, True)
+  _, depth = render(scene, None, rgba)
   lens = random_train_lens(depth, fx, rng, args.max_train_coc_px)
   scene.cycles.samples = args.samples
   set_lens(cam, lens['aperture'], lens['focus_distance'])
-  render(scene, png_path, True)
-  return lens
+  render(scene, png_path, rgba)
+  return lens, depth
 
 
 _EVAL_FILES = (
@@ -746,6 +753,11 @@ def content_spec(args: argparse.Namespace) -> dict | None:
   )
 
 
+def is_walkaround(args: argparse.Namespace) -> bool:
+  """Whether args draw a walk-around scene (opaque RGB, a sky, unbounded)."""
+  return bool(getattr(args, 'walkaround', False))
+
+
 def _build(scene, args, samples, seed, height, transparent, demo_builder):
   """Configures the render and builds the demo or the drawn content."""
   spec = content_spec(args)
@@ -767,6 +779,8 @@ def _build(scene, args, samples, seed, height, transparent, demo_builder):
     light['sun_angle_deg'],
     tuple(light['world_color']),
   )
+  if 'sky' in spec:
+    scene_content.add_sky(scene.world, spec['sky'])
 
 
 def setup_blender_scene(args: argparse.Namespace, samples: int, seed: int):
@@ -777,7 +791,9 @@ def setup_blender_scene(args: argparse.Namespace, samples: int, seed: int):
     build_object_scene()
     add_lighting(scene, 0.45, 1.6, (0.6, -0.8, 1.4), 20.0)
 
-  _build(scene, args, samples, seed, args.height, True, demo)
+  # A walk-around's photos are opaque: the sky, not a transparent film.
+  transparent = not is_walkaround(args)
+  _build(scene, args, samples, seed, args.height, transparent, demo)
   cam = add_camera(scene)
   return scene, cam
 
@@ -786,11 +802,18 @@ def blender_poses(args: argparse.Namespace) -> dict[str, list[np.ndarray]]:
   """The train/val/test poses of the object scene (fixed seed).
 
   A drawn scene with a backdrop puts them on its camera_arc, in front of
-  the cyclorama; the others go all round.
+  the cyclorama; a walk-around scene inside it, looking outward
+  (scene_spec.walkaround_poses); the others go all round.
   """
   rng = np.random.default_rng(args.seed)
   counts = {'train': args.num_train, 'val': args.num_val, 'test': args.num_test}
   spec = content_spec(args)
+  walk = (spec or {}).get('walkaround')
+  if walk is not None:
+    return {
+      split: scene_spec.walkaround_poses(count, rng, walk)
+      for split, count in counts.items()
+    }
   arc = (spec or {}).get('camera_arc')
   if arc is None:
     return {
@@ -822,7 +845,10 @@ def make_blender(args: argparse.Namespace) -> None:
   if args.eval_from:
     poses = {'train': poses['train']}
   lens_rng = np.random.default_rng([args.seed, 1])
+  rgba = not is_walkaround(args)
   test_lenses = []
+  # The nearest and farthest surface depth any view sees (0: sky).
+  seen_depths = [math.inf, 0.0]
   for split, split_poses in poses.items():
     os.makedirs(os.path.join(out, split), exist_ok=True)
     if split == 'test':
@@ -837,12 +863,18 @@ def make_blender(args: argparse.Namespace) -> None:
         'transform_matrix': used.tolist(),
       }
       if split == 'train':
-        lens = _render_train_view(scene, cam, args, png_path, fx, lens_rng)
+        lens, depth = _render_train_view(
+          scene, cam, args, png_path, fx, lens_rng
+        )
         if lens is not None:
           frame['lens'] = lens
       else:
         set_lens(cam, 0.0, 1.0)
-        _, depth = render(scene, png_path, True)
+        _, depth = render(scene, png_path, rgba)
+      surface = depth[depth > 0]
+      if surface.size:
+        seen_depths[0] = min(seen_depths[0], float(surface.min()))
+        seen_depths[1] = max(seen_depths[1], float(surface.max()))
       if split == 'test':
         np.save(os.path.join(out, 'depth_test', name + '.npy'), depth)
         frame['depth_path'] = f'./depth_test/{name}'
@@ -854,7 +886,8 @@ def make_blender(args: argparse.Namespace) -> None:
       {'camera_angle_x': angle_x, 'frames': frames},
     )
   _write_json(
-    os.path.join(out, 'scene_info.json'), _scene_info(args, 'blender')
+    os.path.join(out, 'scene_info.json'),
+    _scene_info(args, 'blender', seen_depths),
   )
   if args.eval_from:
     copy_eval_splits(args.eval_from, out, args)
@@ -870,7 +903,7 @@ def make_blender(args: argparse.Namespace) -> None:
     for setting, lens in lenses.items():
       name = f'r_{i}_{setting}'
       set_lens(cam, lens['aperture'], lens['focus_distance'])
-      render(scene, os.path.join(out, 'test_defocus', name + '.png'), True)
+      render(scene, os.path.join(out, 'test_defocus', name + '.png'), rgba)
       frames.append(
         {
           'file_path': f'./test_defocus/{name}',
@@ -887,8 +920,14 @@ def make_blender(args: argparse.Namespace) -> None:
   )
 
 
-def _scene_info(args: argparse.Namespace, layout: str) -> dict:
-  """Generation parameters, for reproducibility."""
+def _scene_info(
+  args: argparse.Namespace, layout: str, seen_depths=None
+) -> dict:
+  """Generation parameters, for reproducibility.
+
+  seen_depths: [nearest, farthest] surface depth the rendered views saw
+  (a walk-around scene's near and far come from it).
+  """
   info = {
     'layout': layout,
     'generator': 'tools/make_scene.py',
@@ -911,10 +950,26 @@ def _scene_info(args: argparse.Namespace, layout: str) -> dict:
     info['max_train_coc_px'] = args.max_train_coc_px
   if args.eval_from:
     info['eval_from'] = args.eval_from
-  if layout == 'blender':
+  if layout == 'blender' and is_walkaround(args):
+    # Unbounded: near a little inside the nearest surface any view saw,
+    # far well beyond the farthest (the skyline's walls); the sky has no
+    # depth (0 in depth_test/, as every 'no surface' pixel of the project).
+    nearest, farthest = seen_depths
+    info.update(
+      bounded=False,
+      near=round(WALK_NEAR_MARGIN * nearest, 3),
+      far=round(WALK_FAR_MARGIN * farthest, 1),
+      nearest_depth=round(nearest, 4),
+      farthest_depth=round(farthest, 4),
+      sky_depth=0.0,
+      opaque=True,
+    )
+    info['height'] = args.height
+  elif layout == 'blender':
     info.update(
       camera_radius=BLENDER_RADIUS, near=BLENDER_NEAR, far=BLENDER_FAR
     )
+  if layout == 'blender':
     if args.height != args.width:
       info['height'] = args.height
   else:
@@ -1091,7 +1146,7 @@ def check_seeds(args: argparse.Namespace) -> dict:
         path = os.path.join(out, frame['file_path'] + '.png')
         tmp_path = os.path.join(tmp, os.path.basename(path))
         _render_check(scene, cam, args, kind, frame['transform_matrix'], lens)
-        render(scene, tmp_path, True)
+        render(scene, tmp_path, not is_walkaround(args))
         results[kind].append(
           _agreement(path, tmp_path, frame['file_path'] + '.png')
         )
@@ -1348,7 +1403,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
   options = scene_spec.options_from_args(args)
   if options and args.scene_seed == 0:
     parser.error(
-      'spec options (--fine_px, --labels, --world, --backdrop) need a '
+      'spec options (--fine_px, --labels, --world, --backdrop, '
+      '--walkaround) need a '
       '--scene_seed > 0 (seed 0 is the hand-built demo content)'
     )
   try:

@@ -10,7 +10,8 @@ a cyclorama, a sphere opaque from both sides with every face cut away that
 some camera would see from outside (scene_spec.cyclorama_keep), so the
 cameras see only its inside. Camera and glossy rays see it; diffuse and
 shadow rays ignore it (ray visibility), so the light is the world's and the
-sun's as without it, at no extra cost per bounce.
+sun's as without it, at no extra cost per bounce. A walk-around scene's sky
+(add_sky) is the world's colour: a gradient from the horizon to the zenith.
 """
 
 import math
@@ -252,7 +253,8 @@ def _place(blender_obj: bpy.types.Object, obj: dict) -> None:
   """Sets location, rotation (XYZ Euler, radians) and plane size."""
   blender_obj.location = mathutils.Vector(obj['location'])
   if obj['kind'] == 'wall':
-    blender_obj.rotation_euler = (math.pi / 2, 0.0, 0.0)
+    # Upright, facing -y, unless the spec turns it (walk-around panels).
+    blender_obj.rotation_euler = obj.get('rotation', (math.pi / 2, 0.0, 0.0))
   else:
     blender_obj.rotation_euler = obj.get('rotation', (0.0, 0.0, 0.0))
   if obj['kind'] in ('plane', 'wall'):
@@ -323,3 +325,35 @@ def build_content(spec: dict, cameras: np.ndarray | None = None) -> None:
       modifier.levels = 2
       modifier.render_levels = 2
   bpy.context.view_layer.update()
+
+
+def add_sky(world: bpy.types.World, sky: dict) -> None:
+  """Turns the world's colour into the spec's horizon-to-zenith gradient.
+
+  The world's Generated coordinate is the (unit) direction of the ray; its
+  z, from 0 at the horizon to sky['zenith_z'], runs the colour from
+  sky['horizon_color'] to sky['zenith_color'] (linear RGB), clamped beyond
+  (below the horizon the colour is the horizon's, which the ground hides).
+  The Background node keeps its strength.
+
+  Args:
+    world: the world add_lighting made (a Background node).
+    sky: a walk-around spec's 'sky'.
+  """
+  nodes = world.node_tree.nodes
+  links = world.node_tree.links
+  background = nodes['Background']
+  coords = nodes.new('ShaderNodeTexCoord')
+  split = nodes.new('ShaderNodeSeparateXYZ')
+  links.new(coords.outputs['Generated'], split.inputs['Vector'])
+  height = nodes.new('ShaderNodeMapRange')
+  height.clamp = True
+  height.inputs['From Min'].default_value = 0.0
+  height.inputs['From Max'].default_value = sky['zenith_z']
+  links.new(split.outputs['Z'], height.inputs['Value'])
+  ramp = nodes.new('ShaderNodeValToRGB')
+  elements = ramp.color_ramp.elements
+  elements[0].color = (*sky['horizon_color'], 1.0)
+  elements[1].color = (*sky['zenith_color'], 1.0)
+  links.new(height.outputs['Result'], ramp.inputs['Fac'])
+  links.new(ramp.outputs['Color'], background.inputs['Color'])

@@ -24,6 +24,10 @@ add what the seeds' own draws never make: textures down to 1 px
 (`world`) and, for object scenes, opaque surroundings inside the near/far
 bounds (`backdrop`). Each option draws from its own generator after the
 seed's draws, so without options a seed draws exactly what it always drew.
+`walkaround` (object layout) draws another kind of scene instead of the
+object scene, from a generator of its own: an unbounded walk-around, the
+cameras inside it looking outward at content from 1 to ~30 units away and a
+sky at infinity (draw_walkaround_scene).
 """
 
 import math
@@ -63,7 +67,8 @@ WORDS = ('FOCUS', 'LENS', 'BOKEH', 'NERF', 'JAX', 'DEPTH', 'CONE', 'BLUR')
 FINE_FEATURE_PX = (1.25, 2.0)
 FEATURE_PX = (1.25, 24.0)
 # Spec options, in the order they are applied; each has its own generator.
-OPTIONS = ('fine_px', 'labels', 'world', 'backdrop')
+# New options go at the end: an option's generator is salted by its index.
+OPTIONS = ('fine_px', 'labels', 'world', 'backdrop', 'walkaround')
 # fine_px: the feature size (pixels) of the finest textures, which get
 # features of fine_px to FINE_PX_SPREAD * fine_px.
 FINE_PX_RANGE = (0.5, 1.25)
@@ -123,6 +128,31 @@ BACKDROP_ELEVATION_DEG = (8.0, 45.0)
 CUT_MARGIN = 0.02
 # Views taller than MAX_BACKDROP_ASPECT times their width see over the rim.
 MAX_BACKDROP_ASPECT = 1.15
+# walkaround: camera centres uniform over an annulus of WALK_RING_RADIUS
+# around the z axis at WALK_EYE_HEIGHT above the ground (z = 0); each looks
+# away from the axis: its heading is its centre's azimuth plus up to
+# WALK_YAW_OFFSET_DEG either way, pitched by WALK_PITCH_DEG. Around them,
+# near objects stand WALK_NEAR_RING from the axis (about 1-3 units from the
+# cameras), mid-distance ones WALK_MID_RING, large ones (blocks, towers)
+# WALK_FAR_RING, and a closed ring of WALK_WALL_PANELS wall panels of
+# WALK_WALL_HEIGHT at an apothem of WALK_WALL_RADIUS closes the view
+# below the skyline; above it every view sees the sky (the world, at
+# infinity).
+WALK_RING_RADIUS = (0.3, 1.0)
+WALK_EYE_HEIGHT = (1.3, 1.7)
+WALK_YAW_OFFSET_DEG = 60.0
+WALK_PITCH_DEG = (-10.0, 6.0)
+WALK_NEAR_RING = (2.3, 3.6)
+WALK_MID_RING = (5.0, 9.0)
+WALK_FAR_RING = (11.0, 16.0)
+WALK_WALL_PANELS = 12
+WALK_WALL_RADIUS = (18.0, 24.0)
+WALK_WALL_HEIGHT = (2.5, 6.0)
+WALK_NUM_MID = (4, 7)
+WALK_NUM_FAR = (4, 7)
+WALK_FAR_KINDS = ('cube', 'cylinder', 'cone', 'uv_sphere')
+# The ground's texture feature size (pixels) 3 units from the cameras.
+WALK_GROUND_PX = (4.0, 24.0)
 
 
 class SpecError(ValueError):
@@ -553,6 +583,236 @@ def draw_forward_scene(scene_seed: int, width: int) -> dict:
   return _round_spec(spec)
 
 
+def _walk_ppu(fx: float, distance: float) -> float:
+  """Pixels per unit at a distance from the walk-around's cameras."""
+  return fx / distance
+
+
+def _walk_stand(rng, obj, distance, azimuth, may_float):
+  """Places a walk-around object on the ground (or floating), facing in."""
+  facing = azimuth - math.pi / 2  # A wall's or text's front towards the axis.
+  if obj['kind'] == 'rod':
+    rotation = [rng.uniform(-0.15, 0.15), rng.uniform(-0.15, 0.15), 0.0]
+    z = 0.5 * obj['depth']
+  elif may_float and rng.uniform() < 0.3:
+    rotation = list(rng.uniform(0.0, 2.0 * math.pi, 3))
+    z = float(rng.uniform(0.6, 1.9))
+  else:
+    rotation = [0.0, 0.0, rng.uniform(0.0, 2.0 * math.pi)]
+    if obj['kind'] == 'text':
+      rotation = [math.pi / 2, 0.0, facing + rng.uniform(-0.4, 0.4)]
+    z = _half_height(obj)
+  obj['location'] = [
+    distance * math.cos(azimuth),
+    distance * math.sin(azimuth),
+    z,
+  ]
+  obj['rotation'] = rotation
+  return obj
+
+
+def _stratified_azimuths(rng, count):
+  """Azimuths (radians) of count things, one in each of count sectors."""
+  phase = rng.uniform(0.0, 2.0 * math.pi)
+  jitter = rng.uniform(0.15, 0.85, count)
+  return phase + 2.0 * math.pi * (np.arange(count) + jitter) / count
+
+
+def draw_walkaround_scene(scene_seed: int, width: int) -> dict:
+  """Draws an unbounded walk-around scene (the `walkaround` option).
+
+  The cameras stand near the z axis and look outward (walkaround_poses).
+  Around them, at every azimuth: near objects (two _draw_kinds draws, so a
+  rod or wire at least) on a ring WALK_NEAR_RING from the axis, mid-distance
+  objects on WALK_MID_RING, large blocks and towers on WALK_FAR_RING, all
+  on a textured ground disk, and a closed ring of wall panels of random
+  heights (a skyline) at WALK_WALL_RADIUS; above the skyline every view
+  sees the sky, a horizon-to-zenith gradient of the world at infinity that
+  also lights the scene with the sun. Sizes grow with distance, so every
+  ring is seen at a similar scale in pixels; texture feature sizes are drawn
+  in pixels at each object's distance from the axis. The draws come from a
+  generator of their own (the option's), so the seed's object scene is
+  unchanged.
+
+  Args:
+    scene_seed: the content seed, 1..MAX_SCENE_SEED.
+    width: training image width in pixels.
+
+  Returns:
+    The scene spec ('layout' 'blender', with 'walkaround' (the camera
+    region, for walkaround_poses), 'ground', 'objects' (walls included,
+    kind 'wall' with a 'rotation'), 'sky' and 'lighting').
+  """
+  check_scene_seed(scene_seed)
+  if scene_seed == 0:
+    raise SpecError('content seed 0 is the hand-built demo scene')
+  rng = np.random.default_rng(
+    [scene_seed, 2024, 1 + OPTIONS.index('walkaround')]
+  )
+  fx = focal_px(width)
+  objects = []
+  near_kinds = _draw_kinds(rng) + _draw_kinds(rng)
+  for kind, azimuth in zip(
+    near_kinds, _stratified_azimuths(rng, len(near_kinds)), strict=True
+  ):
+    distance = float(rng.uniform(*WALK_NEAR_RING))
+    obj = draw_geometry(rng, kind, 0.55 * distance)
+    if kind in ('rod', 'wire'):
+      obj['radius'] = _thin_radius(rng, _walk_ppu(fx, distance))
+    objects.append(_walk_stand(rng, obj, distance, azimuth, True))
+  num_mid = int(rng.integers(WALK_NUM_MID[0], WALK_NUM_MID[1] + 1))
+  others = [k for k in KINDS if k != 'wire']
+  for azimuth in _stratified_azimuths(rng, num_mid):
+    distance = float(rng.uniform(*WALK_MID_RING))
+    kind = str(rng.choice(others))
+    obj = draw_geometry(rng, kind, 0.55 * distance)
+    if kind == 'rod':
+      obj['radius'] = _thin_radius(rng, _walk_ppu(fx, distance))
+    objects.append(_walk_stand(rng, obj, distance, azimuth, False))
+
+  def ppu_of(obj):
+    return _walk_ppu(fx, math.hypot(*obj['location'][:2]))
+
+  if _assign_materials(rng, objects, ppu_of):
+    # The fine texture fell on a rod or wire: the first solid object takes
+    # it (not the ground, which would alias all the way to the walls).
+    for obj in objects:
+      if obj['kind'] not in ('rod', 'wire'):
+        obj['material'] = draw_material(
+          rng, ppu_of(obj), feature_px=float(rng.uniform(*FINE_FEATURE_PX))
+        )
+        break
+  num_far = int(rng.integers(WALK_NUM_FAR[0], WALK_NUM_FAR[1] + 1))
+  for azimuth in _stratified_azimuths(rng, num_far):
+    distance = float(rng.uniform(*WALK_FAR_RING))
+    obj = draw_geometry(rng, str(rng.choice(WALK_FAR_KINDS)), 0.5 * distance)
+    obj = _walk_stand(rng, obj, distance, azimuth, False)
+    obj['material'] = draw_material(
+      rng, _walk_ppu(fx, distance), surface='diffuse'
+    )
+    objects.append(obj)
+  wall_radius = float(rng.uniform(*WALK_WALL_RADIUS))
+  # Panels meet at the polygon's corners; 2 % wider, they overlap there.
+  panel_width = 2.04 * wall_radius * math.tan(math.pi / WALK_WALL_PANELS)
+  phase = rng.uniform(0.0, 2.0 * math.pi)
+  for k in range(WALK_WALL_PANELS):
+    azimuth = phase + 2.0 * math.pi * k / WALK_WALL_PANELS
+    height = float(rng.uniform(*WALK_WALL_HEIGHT))
+    objects.append(
+      {
+        'kind': 'wall',
+        'size': [panel_width, height],
+        'location': [
+          wall_radius * math.cos(azimuth),
+          wall_radius * math.sin(azimuth),
+          0.5 * height,
+        ],
+        # A plane turned upright faces -y; the yaw turns it to the axis.
+        'rotation': [math.pi / 2, 0.0, azimuth - math.pi / 2],
+        'material': draw_material(
+          rng, _walk_ppu(fx, wall_radius), surface='diffuse'
+        ),
+      }
+    )
+  corner = wall_radius / math.cos(math.pi / WALK_WALL_PANELS)
+  ground = {
+    'kind': 'ground',
+    'radius': round(corner + 2.0, 5),
+    'location': [0.0, 0.0, 0.0],
+    # Seen from 1.5 units to the walls: features of WALK_GROUND_PX at 3.
+    'material': draw_material(
+      rng,
+      _walk_ppu(fx, 3.0),
+      surface='diffuse',
+      feature_px=float(np.exp(rng.uniform(*np.log(WALK_GROUND_PX)))),
+    ),
+  }
+  lighting = _lighting(rng, 0.0)
+  jitter = rng.uniform(-1.0, 1.0, 6)
+  horizon = np.array([0.55, 0.66, 0.82]) + 0.05 * jitter[:3]
+  zenith = np.array([0.14, 0.28, 0.62]) + 0.04 * jitter[3:]
+  sky = {
+    'horizon_color': [round(float(c), 3) for c in horizon],
+    'zenith_color': [round(float(c), 3) for c in zenith],
+    # The direction's z at which the gradient reaches the zenith colour.
+    'zenith_z': 0.5,
+  }
+  # The sky is the world: its strength lights the scene, its horizon colour
+  # stands for the world colour (the gradient replaces it).
+  lighting['world_strength'] = round(float(rng.uniform(0.85, 1.1)), 3)
+  lighting['world_color'] = sky['horizon_color']
+  spec = {
+    'scene_seed': scene_seed,
+    'layout': 'blender',
+    'floor': None,
+    'ground': ground,
+    'objects': objects,
+    'sky': sky,
+    'lighting': lighting,
+    'walkaround': {
+      'ring_radius': list(WALK_RING_RADIUS),
+      'eye_height': list(WALK_EYE_HEIGHT),
+      'yaw_offset_deg': WALK_YAW_OFFSET_DEG,
+      'pitch_deg': list(WALK_PITCH_DEG),
+      'wall_radius': round(wall_radius, 5),
+      'wall_corner_radius': round(corner, 5),
+    },
+  }
+  return _round_spec(spec)
+
+
+def walkaround_poses(
+  num: int, rng: np.random.Generator, walk: dict
+) -> list[np.ndarray]:
+  """Cameras of a walk-around scene: inside it, looking outward.
+
+  Centres are uniform over the annulus walk['ring_radius'] around the z
+  axis (azimuths stratified, one in each of num equal sectors, so the
+  views go all round), at a height in walk['eye_height']; each heads along
+  its centre's azimuth plus up to walk['yaw_offset_deg'] either way, so it
+  looks away from the axis, pitched by walk['pitch_deg'], with no roll.
+
+  Args:
+    num: number of cameras.
+    rng: random generator.
+    walk: a walk-around spec's 'walkaround' entry.
+
+  Returns:
+    num [4, 4] camera-to-world matrices, columns [right, up, back, centre]
+    (the camera looks down its -z axis).
+  """
+  lo, hi = walk['ring_radius']
+  radii = np.sqrt(rng.uniform(lo**2, hi**2, num))
+  azimuths = 2.0 * math.pi * (np.arange(num) + rng.uniform(0, 1, num)) / num
+  heights = rng.uniform(*walk['eye_height'], num)
+  offset = walk['yaw_offset_deg']
+  yaws = azimuths + np.radians(rng.uniform(-offset, offset, num))
+  pitches = np.radians(rng.uniform(*walk['pitch_deg'], num))
+  poses = []
+  for radius, azimuth, height, yaw, pitch in zip(
+    radii, azimuths, heights, yaws, pitches, strict=True
+  ):
+    eye = np.array(
+      [radius * math.cos(azimuth), radius * math.sin(azimuth), height]
+    )
+    back = -np.array(
+      [
+        math.cos(pitch) * math.cos(yaw),
+        math.cos(pitch) * math.sin(yaw),
+        math.sin(pitch),
+      ]
+    )
+    right = np.cross([0.0, 0.0, 1.0], back)
+    right /= np.linalg.norm(right)
+    c2w = np.eye(4)
+    c2w[:3, 0] = right
+    c2w[:3, 1] = np.cross(back, right)
+    c2w[:3, 2] = back
+    c2w[:3, 3] = eye
+    poses.append(c2w)
+  return poses
+
+
 def _round_spec(spec):
   """Rounds every float of the spec's objects (a readable scene_info)."""
   for obj in [spec.get('floor'), spec.get('wall')] + spec['objects']:
@@ -580,13 +840,15 @@ def draw_scene(
   Returns:
     The scene spec.
   """
-  if layout == 'blender':
+  options = check_options(layout, options)
+  if options.get('walkaround'):
+    spec = draw_walkaround_scene(scene_seed, width)
+  elif layout == 'blender':
     spec = draw_object_scene(scene_seed, width)
   elif layout == 'llff':
     spec = draw_forward_scene(scene_seed, width)
   else:
     raise SpecError(f'unknown layout {layout!r}')
-  options = check_options(layout, options)
   if options:
     _apply_options(spec, width, options)
   return spec
@@ -610,7 +872,8 @@ def check_options(layout: str, options: dict | None) -> dict:
     layout: 'blender' or 'llff'.
     options: {'fine_px': float in FINE_PX_RANGE, 'labels': int in
       0..MAX_LABELS, 'world': 'dark' | 'bright', 'backdrop': bool (object
-      scenes only)}; None, absent keys, 0 labels and backdrop False mean
+      scenes only), 'walkaround': bool (object layout; with world only)};
+      None, absent keys, 0 labels and backdrop or walkaround False mean
       unset.
 
   Returns:
@@ -646,6 +909,15 @@ def check_options(layout: str, options: dict | None) -> dict:
         'backdrop is for object scenes (forward-facing ones have a wall)'
       )
     out['backdrop'] = True
+  if options.get('walkaround'):
+    if layout != 'blender':
+      raise SpecError('walkaround is a scene of the blender layout')
+    clash = sorted(set(out) - {'world'})
+    if clash:
+      raise SpecError(
+        f'walkaround draws its own scene; it takes no {clash} (only world)'
+      )
+    out['walkaround'] = True
   return out
 
 
@@ -874,6 +1146,7 @@ def _apply_options(spec: dict, width: int, options: dict) -> None:
     _apply_world(spec, options['world'])
   if options.get('backdrop'):
     _apply_backdrop(spec, width)
+  # walkaround is not applied here: draw_scene drew its scene instead.
   spec['options'] = dict(options)
 
 
@@ -905,6 +1178,13 @@ def add_option_flags(parser) -> None:
     'inside the near/far bounds, with the cameras on an arc in front of it, '
     'so almost no pixel is empty.',
   )
+  parser.add_argument(
+    '--walkaround',
+    action='store_true',
+    help='Spec option (object layout): an unbounded walk-around scene '
+    'instead of the object scene: cameras inside it looking outward, '
+    'content from 1 to ~30 units away, a sky at infinity, opaque RGB.',
+  )
 
 
 def options_from_args(args) -> dict:
@@ -918,4 +1198,6 @@ def options_from_args(args) -> dict:
     options['world'] = args.world
   if args.backdrop:
     options['backdrop'] = True
+  if getattr(args, 'walkaround', False):
+    options['walkaround'] = True
   return options
