@@ -183,6 +183,19 @@ def scene_layout(data_dir: str) -> str:
   return utils.load_json(os.path.join(data_dir, 'scene_info.json'))['layout']
 
 
+def scene_bindings(data_dir: str) -> tuple[str, ...]:
+  """Gin bindings a scene needs beyond its layout's config files.
+
+  An unbounded scene (scene_info.json 'bounded': false, the walk-around)
+  gets the near and far its scene_info.json recommends instead of the
+  Blender layout's near 2 / far 6; every other scene none.
+  """
+  info = utils.load_json(os.path.join(data_dir, 'scene_info.json'))
+  if info.get('bounded', True):
+    return ()
+  return (f'Config.near = {info["near"]}', f'Config.far = {info["far"]}')
+
+
 def gin_fingerprint(gin_files: list[str], bindings=()) -> str:
   """A hash of the bindings the gin files (then bindings) parse to.
 

@@ -246,6 +246,8 @@ def run_one(name, config, scene, args, configs=None) -> dict | None:
   data_dir = os.path.join(args.data_root, scene)
   layout = common.scene_layout(data_dir)
   gin_files = config.gin_files(layout)
+  # An unbounded scene trains and scores within its own near and far.
+  config = config.plus(bindings=common.scene_bindings(data_dir))
   train_dir = os.path.join(args.work_dir, f'{name}_{scene}')
   result_path = os.path.join(train_dir, 'unseen_result.json')
   if args.reuse_only and not os.path.isfile(result_path):

@@ -219,3 +219,19 @@ def test_split_summaries_mean_over_each_splits_scenes(unseen):
   assert out['test']['psnr']['mean'] == 20.0
   assert out['test']['scenes'] == ['c']
   assert unseen.split_summaries(runs, {'tune': ['x'], 'test': []}) == {}
+
+
+def test_an_unbounded_scene_brings_its_own_near_and_far(unseen, tmp_path):
+  common = unseen.common
+  bounded = tmp_path / 'object'
+  bounded.mkdir()
+  (bounded / 'scene_info.json').write_text(json.dumps({'layout': 'blender'}))
+  assert common.scene_bindings(str(bounded)) == ()
+  walk = tmp_path / 'walk'
+  walk.mkdir()
+  info = {'layout': 'blender', 'bounded': False, 'near': 1.2, 'far': 33.0}
+  (walk / 'scene_info.json').write_text(json.dumps(info))
+  assert common.scene_bindings(str(walk)) == (
+    'Config.near = 1.2',
+    'Config.far = 33.0',
+  )
