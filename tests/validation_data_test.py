@@ -43,23 +43,43 @@ def _config(name):
   layout = make_validation_set.SCENES[name][0]
   data_dir = os.path.join(VALIDATION_DIR, name)
   if layout == 'blender':
-    return configs.Config(dataset_loader='blender', data_dir=data_dir)
+    info = _info(name)
+    if info.get('bounded', True):
+      return configs.Config(dataset_loader='blender', data_dir=data_dir)
+    # Unbounded (walk-around): the bounds its scene_info.json recommends.
+    return configs.Config(
+      dataset_loader='blender',
+      data_dir=data_dir,
+      near=info['near'],
+      far=info['far'],
+    )
   return configs.Config(
     dataset_loader='llff', data_dir=data_dir, white_bkgd=False, use_ndc=True
   )
 
 
-def _flags(name):
-  """Width, height and spec options of a scene's make_scene.py flags."""
+def _parse_flags(name):
   layout, _, extra = make_validation_set.SCENES[name]
   parser = argparse.ArgumentParser()
   parser.add_argument('--width', type=int, default=None)
   parser.add_argument('--height', type=int, default=None)
+  parser.add_argument(
+    '--defocus_samples', type=int, default=make_validation_set.DEFOCUS_SAMPLES
+  )
   scene_spec.add_option_flags(parser)
   args, _ = parser.parse_known_args(extra)
+  return layout, args
+
+
+def _flags(name):
+  """Width, height and spec options of a scene's make_scene.py flags."""
+  layout, args = _parse_flags(name)
   width = args.width or (128 if layout == 'blender' else 160)
   height = args.height or (width if layout == 'blender' else width * 3 // 4)
   return width, height, scene_spec.options_from_args(args)
+
+
+WALKAROUND = [n for n in SCENES if _flags(n)[2].get('walkaround')]
 
 
 def _composited(path, white=True):
@@ -108,6 +128,8 @@ def test_the_set_has_object_and_forward_scenes_of_their_own_seeds():
       if make_validation_set.SCENES[name][0] == 'blender'
       else 'forward'
     )
+    if name in WALKAROUND:
+      prefix = 'walkaround'
     assert name == f'{prefix}_{make_validation_set.SCENES[name][1]}'
 
 
@@ -117,7 +139,10 @@ def test_recorded_content_is_what_the_seed_draws(name):
   layout, seed, _ = make_validation_set.SCENES[name]
   assert info['layout'] == layout and info['scene_seed'] == seed
   assert info['samples'] == make_validation_set.SAMPLES
-  assert info['defocus_samples'] == make_validation_set.DEFOCUS_SAMPLES
+  # A scene may take fewer thin-lens samples (its flags say), never more.
+  defocus_samples = _parse_flags(name)[1].defocus_samples
+  assert info['defocus_samples'] == defocus_samples
+  assert defocus_samples <= make_validation_set.DEFOCUS_SAMPLES
   width, height, options = _flags(name)
   assert info['width'] == width
   assert info.get('height', width) == height
@@ -230,8 +255,11 @@ def test_test_split_is_at_least_as_varied_as_tune():
 def test_kinds_show_in_the_images(name):
   kinds = make_validation_set.scene_kinds(_info(name))
   images = [_composited(p) for p in _test_images(name)]
+  covered = np.mean([mask.mean() for _, mask in images])
+  if 'walk_around' in kinds:
+    # Opaque photos: every pixel sees a surface or the sky.
+    assert covered == 1.0
   if 'object' in kinds:
-    covered = np.mean([mask.mean() for _, mask in images])
     if 'backdrop' in kinds:
       # The cyclorama's cut leaves a gap above its rim in a few corners.
       assert covered > 0.98
@@ -317,6 +345,14 @@ def test_object_frames_reproject_with_the_loaders_intrinsics(name):
     info['width'],
   )
   pairs = [(0, 1), (1, 2), (2, 0)]
+  if name in WALKAROUND:
+    # Outward-looking views all round: pair each view with the one whose
+    # optical axis is nearest (consecutive ones may share no surface).
+    axes = -test.camtoworlds[:, :3, 2]
+    cos = axes @ axes.T - 2.0 * np.eye(len(axes))
+    pairs = [(i, int(np.argmax(cos[i]))) for i in range(len(axes))]
+    pairs = [(i, j) for i, j in pairs if cos[i, j] > np.cos(np.radians(30))]
+    assert len(pairs) >= 2, pairs
   right = np.mean([_reprojection_agreement(test, i, j) for i, j in pairs])
   assert right > 0.85, right
   if test.height != test.width:
@@ -340,3 +376,95 @@ def test_contact_sheet_shows_the_new_scenes():
   # Two scenes a row, each a test view and a thin-lens frame of >= 192 px.
   rows = -(-len(NEW) // 2)
   assert sheet.shape[0] >= rows * 192 and sheet.shape[1] >= 4 * 192
+
+
+def _frames(data_dir, split):
+  with open(os.path.join(data_dir, f'transforms_{split}.json')) as f:
+    return json.load(f)['frames']
+
+
+@pytest.mark.parametrize('name', WALKAROUND)
+def test_walkaround_photos_are_opaque_rgb_of_surfaces_and_sky(name):
+  data_dir = os.path.join(VALIDATION_DIR, name)
+  for folder in ('train', 'val', 'test', 'test_defocus'):
+    for file in os.listdir(os.path.join(data_dir, folder)):
+      image = iio.imread(os.path.join(data_dir, folder, file))
+      # No alpha channel: RGB as a phone takes them.
+      assert image.ndim == 3 and image.shape[-1] == 3, (folder, file)
+  test = datasets.load_dataset('test', _config(name))
+  sky_fraction = []
+  for image, depth in zip(test.images, test.depths, strict=True):
+    sky = depth == 0
+    sky_fraction.append(sky.mean())
+    assert np.all(np.isfinite(depth)) and np.all(depth >= 0)
+    # The sky (depth 0) is blue, not the loader's white background.
+    sky_rgb = image[sky]
+    assert np.all(sky_rgb[:, 2] > sky_rgb[:, 0] + 0.05)
+    assert np.all(sky_rgb.min(axis=-1) < 0.95)
+  # Most test views see the sky above the skyline (a view pitched down at
+  # a tall block may not), all of them surfaces below it.
+  sky_fraction = np.array(sky_fraction)
+  assert np.mean(sky_fraction > 0.005) >= 0.5, sky_fraction
+  assert sky_fraction.max() < 0.7, sky_fraction
+
+
+@pytest.mark.parametrize('name', WALKAROUND)
+def test_walkaround_cameras_look_outward_all_round(name):
+  data_dir = os.path.join(VALIDATION_DIR, name)
+  headings = []
+  for split in ('train', 'val', 'test'):
+    for frame in _frames(data_dir, split):
+      c2w = np.array(frame['transform_matrix'])
+      eye, forward = c2w[:3, 3], -c2w[:3, 2]
+      # Away from the scene's central axis, never towards the origin.
+      assert forward[:2] @ eye[:2] > 0.4 * np.linalg.norm(eye[:2]), frame
+      headings.append(np.degrees(np.arctan2(forward[1], forward[0])))
+  degrees = np.sort(np.array(headings) % 360)
+  assert np.diff(np.append(degrees, degrees[0] + 360)).max() < 45
+
+
+@pytest.mark.parametrize('name', WALKAROUND)
+def test_walkaround_near_far_hold_every_test_depth(name):
+  info = _info(name)
+  assert info['bounded'] is False and info['sky_depth'] == 0.0
+  near, far = info['near'], info['far']
+  test = datasets.load_dataset('test', _config(name))
+  assert (test.near, test.far) == (near, far)
+  seen = test.depths[test.depths > 0]
+  # (Recorded to 4 decimals.)
+  assert info['nearest_depth'] <= seen.min() + 1e-4
+  assert seen.max() <= info['farthest_depth'] + 1e-4
+  # Near is 0.9 x the nearest depth of any rendered view (train ones too).
+  assert near == pytest.approx(0.9 * info['nearest_depth'], abs=1e-3)
+  assert near < seen.min()
+  # Far is well beyond the farthest wall (1.5 x the farthest depth seen),
+  # which is 10-40 units away: an unbounded scene, not near 2 .. far 6.
+  assert 10.0 <= seen.max() <= 40.0
+  assert far >= 1.4 * seen.max() and far == pytest.approx(
+    1.5 * info['farthest_depth'], abs=0.06
+  )
+
+
+@pytest.mark.parametrize('name', WALKAROUND)
+def test_walkaround_focal_planes_lie_at_each_views_finite_depths(name):
+  config = _config(name)
+  test = datasets.load_dataset('test', config)
+  defocus = datasets.load_defocus(config)
+  settings = {}
+  frames = _frames(config.data_dir, 'test_defocus')
+  for m, frame in enumerate(frames):
+    depth = test.depths[defocus.pose_indices[m]]
+    z = depth[depth > 0]
+    focus = defocus.focus_dists_file[m]
+    # The focal plane sits on a surface depth of the view: its 10th, 50th
+    # or 90th percentile (never the sky's missing depth).
+    percentile = {'focus_near': 10, 'focus_far': 90, 'large_aperture': 50}
+    want = np.percentile(z, percentile[frame['setting']])
+    assert focus == pytest.approx(want, abs=2e-3), frame['file_path']
+    assert config.near < focus < config.far
+    settings.setdefault(frame['test_index'], set()).add(frame['setting'])
+    coc = defocus.apertures_file[m] * np.abs(focus - z) / focus
+    coc *= defocus.focal / z
+    assert 6.5 <= coc.max() <= 12.5
+  assert len(settings) == len(test.images)
+  assert all(len(s) == 3 for s in settings.values())

@@ -83,6 +83,15 @@ SCENES = {
     ['--width=256', '--world=dark', '--fine_px=1.0', '--labels=2'],
   ),
   'forward_11': ('llff', 11, ['--width=160']),
+  # The unbounded walk-around (issue 28): opaque RGB photos with a sky,
+  # for the scene contraction. Half the thin-lens samples and 6 test poses
+  # keep it near 1,300 s of CPU (its far content makes every pixel cost).
+  'walkaround_12': (
+    'blender',
+    12,
+    ['--num_train=70', '--num_val=2', '--num_test=6', '--width=128']
+    + ['--height=96', '--walkaround', '--defocus_samples=512'],
+  ),
 }
 MIN_AGREEMENT_DB = 35.0
 # The contact sheet: image height it enlarges to, the kinds it names.
@@ -93,6 +102,7 @@ _SHEET_KINDS = (
   'backdrop',
   'dark_world',
   'bright_world',
+  'unbounded',
 )
 # The four first scenes chose the defaults, so they are tune scenes (and
 # their SCENE_CHECKS.json entries keep the fields they were made with).
@@ -107,7 +117,7 @@ SPLITS = {
     'object_6',
     'forward_7',
   ],
-  'test': ['object_8', 'object_9', 'forward_10', 'forward_11'],
+  'test': ['object_8', 'object_9', 'forward_10', 'forward_11', 'walkaround_12'],
 }
 # Scenes no radiance field can match, and why (splits.json 'defects'): the
 # benchmarks report their splits' means with and without them. None since
@@ -137,6 +147,10 @@ NOTES = {
   '1-1.2 px textures and two cards of 1 px printed text.',
   'forward_11': "160 x 120 forward-facing scene with the seed's own content "
   'and lighting (no spec option): a plain control at a new size.',
+  'walkaround_12': 'Unbounded 128 x 96 walk-around: cameras inside the scene '
+  'looking outward all round, surfaces 1.4 to 21.5 units deep (near '
+  'objects, mid-distance ones, blocks and a skyline of walls) under a '
+  'gradient sky at infinity; opaque RGB, near/far in scene_info.json.',
 }
 # Kinds each split must have (tests/validation_data_test.py): the new
 # hardest ones on both sides.
@@ -172,7 +186,8 @@ def scene_kinds(info: dict) -> list[str]:
     info: the scene's scene_info.json.
 
   Returns:
-    Sorted kind names: layout ('object' / 'forward'), shape ('square',
+    Sorted kind names: layout ('object' / 'forward' / 'walk_around', the
+    last also 'unbounded'), shape ('square',
     'non_square', 'object_non_square'), size ('small' up to SMALL_PX,
     'large' from LARGE_PX, else 'medium'), 'fine_1px' (a texture or printed
     text finer than FINE_1PX px), 'printed_text', 'backdrop', the world
@@ -182,7 +197,12 @@ def scene_kinds(info: dict) -> list[str]:
   width = info['width']
   height = info.get('height', width)
   layout = 'object' if info['layout'] == 'blender' else 'forward'
+  if info['content'].get('walkaround'):
+    # Not an object-centred scene: cameras inside it, looking out.
+    layout = 'walk_around'
   kinds = {layout, 'square' if width == height else 'non_square'}
+  if layout == 'walk_around':
+    kinds.add('unbounded')
   if layout == 'object' and width != height:
     kinds.add('object_non_square')
   side = max(width, height)
@@ -363,6 +383,9 @@ def main() -> None:
   parser.add_argument('--scenes', default=','.join(SCENES))
   parser.add_argument('--skip_checks', action='store_true')
   parser.add_argument(
+    '--threads', type=int, default=2, help='Render threads of make_scene.py.'
+  )
+  parser.add_argument(
     '--contact_sheet',
     default=os.path.join(REPO, 'docs', 'validation_set.png'),
     help='Picture of the scenes after the first four ("" for none).',
@@ -377,7 +400,7 @@ def main() -> None:
   start = time.time()
   for name in names:
     scene_start = time.time()
-    flags = scene_flags(name, args.out_dir)
+    flags = scene_flags(name, args.out_dir) + [f'--threads={args.threads}']
     render_s = _run(flags + ['--clean'])
     print(f'{name}: rendered in {render_s[0]:.0f} s ({render_s[1]:.0f} s CPU)')
     if not args.skip_checks:
