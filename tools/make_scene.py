@@ -25,7 +25,11 @@ writes it in the layouts of docs/conventions.md:
   cyclorama and ground inside the near/far bounds, the cameras on an arc in
   front of it, so almost every pixel is opaque) add
   to the drawn scene and are recorded under ``content.options``
-  (tools/scene_spec.py).
+  (tools/scene_spec.py). ``--walkaround`` draws an unbounded walk-around
+  scene instead (cameras inside it looking outward, content from ~1.5 to
+  ~30 units, a gradient sky): opaque RGB photos, depth 0 on the sky, and
+  ``"bounded": false`` with a near and far from the rendered depths in
+  scene_info.json.
 * ``--height``: the image height (default: the width for object scenes,
   3/4 of it for forward-facing ones); the camera's field of view is fixed
   horizontally (``camera_angle_x``), pixels stay square.
