@@ -127,6 +127,9 @@ CONFIGS = {
   'grid_proposal_cone': DEFAULT.plus(
     _gin('fields/grid_proposal.gin'), _gin('fields/grid_proposal_cone.gin')
   ),
+  # Unbounded scenes: mip-NeRF 360's contraction, samples in disparity and
+  # the proposal grid (gin_configs/unbounded.gin).
+  'unbounded': DEFAULT.plus(_gin('unbounded.gin')),
   'ipe': IPE,
   'ipe_anneal': IPE.plus(ANNEAL),
   # mip-NeRF: the IPE MLP without P-training.
@@ -183,17 +186,38 @@ def scene_layout(data_dir: str) -> str:
   return utils.load_json(os.path.join(data_dir, 'scene_info.json'))['layout']
 
 
+# The foreground ball's radius for an unbounded scene (with a contraction,
+# what it leaves as it is), about the training cameras' mean centre: chosen
+# by hand for the walk-around scene, whose near objects stand 2.3 to 3.6
+# from the cameras' axis and mid objects from 5 on (docs/scenes.md).
+UNBOUNDED_FOREGROUND_RADIUS = 4.0
+
+
 def scene_bindings(data_dir: str) -> tuple[str, ...]:
   """Gin bindings a scene needs beyond its layout's config files.
 
   An unbounded scene (scene_info.json 'bounded': false, the walk-around)
   gets the near and far its scene_info.json recommends instead of the
-  Blender layout's near 2 / far 6; every other scene none.
+  Blender layout's near 2 / far 6, and the foreground ball that a
+  contraction (Model.contraction) leaves as it is: centred on the training
+  cameras' mean, of radius UNBOUNDED_FOREGROUND_RADIUS; every other scene
+  none.
   """
   info = utils.load_json(os.path.join(data_dir, 'scene_info.json'))
   if info.get('bounded', True):
     return ()
-  return (f'Config.near = {info["near"]}', f'Config.far = {info["far"]}')
+  frames = utils.load_json(os.path.join(data_dir, 'transforms_train.json'))[
+    'frames'
+  ]
+  poses = np.asarray([f['transform_matrix'] for f in frames], np.float64)
+  centre = np.mean(poses[:, :3, 3], axis=0)
+  centre = ', '.join(f'{c:.4g}' for c in centre)
+  return (
+    f'Config.near = {info["near"]}',
+    f'Config.far = {info["far"]}',
+    f'Model.foreground_center = ({centre})',
+    f'Model.foreground_radius = {UNBOUNDED_FOREGROUND_RADIUS}',
+  )
 
 
 def gin_fingerprint(gin_files: list[str], bindings=()) -> str:

@@ -39,6 +39,8 @@ _SIGNATURE_KEYS = (
   'Model.coarse_net_width',
   'Model.coarse_field',
   'Model.contraction',
+  'Model.foreground_center',
+  'Model.foreground_radius',
   'ProposalGrid.resolution',
   'Grid.num_levels',
   'Grid.log2_table_size',

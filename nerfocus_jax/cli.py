@@ -291,6 +291,7 @@ def _size_grid_for(
     cells_per_pixel=grid.cells_per_pixel,
     pixel_spacing=spacing,
     contract=model.contraction,
+    foreground=(model.foreground_center, model.foreground_radius),
   )
   if jax.process_count() > 1:
     flat = np.array(

@@ -140,6 +140,18 @@ def contract_gaussians(
   return contract(means), jnp.einsum('...ik,...k->...i', jac**2, covs)
 
 
+def to_foreground_units(
+  points: jax.Array, center: tuple[float, float, float], radius: float
+) -> jax.Array:
+  """World points [..., 3] in units of the foreground ball (centre, radius).
+
+  The contraction's unit ball is the scene's foreground ball
+  (Model.foreground_center, Model.foreground_radius): x -> (x - c) / R.
+  Standard deviations divide by R and covariances by R^2.
+  """
+  return (points - jnp.asarray(center, points.dtype)) / radius
+
+
 def contract_points_and_scales(
   points: jax.Array, scales: jax.Array
 ) -> tuple[jax.Array, jax.Array]:

@@ -7,18 +7,20 @@ The rule, from explicit scene quantities (no gin, no files):
   a camera, so content towards a camera is at most that far from the
   centre. If that is not positive (cameras not around the content), the
   half side is max_i |c_i - centre| + far, the reach of every ray.
-  Contracted (Model.contraction = 'mipnerf360', unbounded metric scenes
-  whose foreground is in the unit ball): the fixed cube [-2, 2]^3 around
-  the radius-2 ball that the contraction maps all of space into, whatever
-  the cameras and far are.
+  Contracted (Model.contraction = 'mipnerf360', unbounded metric scenes,
+  read in units of their foreground ball, Model.foreground_center and
+  foreground_radius R): the fixed cube [-2, 2]^3 around the radius-2 ball
+  that the contraction maps all of space into, whatever the cameras and
+  far are.
 * finest resolution: c cells per pixel spacing at the nearest depth in the
   box, n_max = ceil(2 h c / spacing) and at least min_resolution. At depth
   t_min = max(near, the nearest camera's distance to the box) a cone's
   spacing is s t_min (a cylinder's, in NDC, s), s the spacing at unit depth.
-  Contracted, t_min = max(near, the nearest camera's distance to the unit
-  ball): the contraction is the identity in the ball, so the foreground's
-  finest footprint is the same in contracted space; outside the ball it
-  shrinks the footprint (the background gets fewer cells).
+  Contracted, t_min = max(near, the nearest camera's distance to the
+  foreground ball) and the footprint is divided by R: the contraction is
+  the identity in the ball, so the foreground's finest footprint is the
+  same in contracted space; outside the ball it shrinks the footprint (the
+  background gets fewer cells).
   With cells_per_pixel = None (one cell per pixel), s is sqrt(3) times
   mip-NeRF's base radius (r0 = dx 2 / sqrt(12)): the mean of the two pixel
   spacings. With cells_per_pixel = c, s is the finest spacing of the
@@ -122,22 +124,26 @@ def metric_box(
 
 
 def contracted_box(
-  camera_centers: np.ndarray, near: float
+  camera_centers: np.ndarray,
+  near: float,
+  foreground: tuple[tuple[float, float, float], float] = ((0, 0, 0), 1.0),
 ) -> tuple[np.ndarray, float, float]:
   """The box of a contracted scene and the nearest depth in the unit ball.
 
   Args:
-    camera_centers: [N, 3] camera positions (the foreground in the unit
-      ball about the origin).
+    camera_centers: [N, 3] camera positions (world units).
     near: near bound on depth.
+    foreground: the contraction's unit ball in world units, (centre,
+      radius) (Model.foreground_center, Model.foreground_radius).
 
   Returns:
-    centre [3] and half side of contraction's fixed box, and t_min, the
-    nearest camera's distance to the unit ball (0 inside it) but at least
-    near.
+    centre [3] and half side of contraction's fixed box (in units of the
+    foreground radius), and t_min, the nearest camera's distance to the
+    foreground ball (0 inside it) but at least near (world units).
   """
   centers = np.asarray(camera_centers, np.float64).reshape(-1, 3)
-  to_ball = np.maximum(np.linalg.norm(centers, axis=-1) - 1, 0.0)
+  centre, radius = np.asarray(foreground[0], np.float64), float(foreground[1])
+  to_ball = np.maximum(np.linalg.norm(centers - centre, axis=-1) - radius, 0)
   t_min = max(near, float(to_ball.min()))
   center = np.asarray(contraction.CONTRACTED_BOX_CENTER, np.float64)
   return center, contraction.CONTRACTED_BOX_HALF_SIZE, t_min
@@ -189,6 +195,7 @@ def sizing_from_scene(
   cells_per_pixel: Optional[float] = None,
   pixel_spacing: Optional[float] = None,
   contract: str = 'none',
+  foreground: tuple[tuple[float, float, float], float] = ((0, 0, 0), 1.0),
 ) -> dict[str, Any]:
   """Sizes a grid by the scene (the module docstring states the rule).
 
@@ -208,6 +215,9 @@ def sizing_from_scene(
     pixel_spacing: finest_pixel_spacing of the training rays.
     contract: Model.contraction, one of contraction.CONTRACTIONS; other
       than 'none' it needs metric rays (not use_ndc).
+    foreground: with a contraction, its unit ball in world units (centre,
+      radius): the box is in units of the radius, so the finest cell is
+      too.
 
   Returns:
     A dict with box_center (a tuple), box_half_size, max_resolution,
@@ -230,7 +240,7 @@ def sizing_from_scene(
   if use_ndc:
     center, half, t_min = np.zeros(3), 1.0, 1.0
   elif contract != 'none':
-    center, half, t_min = contracted_box(camera_centers, near)
+    center, half, t_min = contracted_box(camera_centers, near, foreground)
   else:
     center, half, t_min = metric_box(camera_centers, camera_axes, near, far)
   if ray_shape == 'cylinder':
@@ -244,6 +254,8 @@ def sizing_from_scene(
     )
   else:
     cell = pixel_spacing * t_min / cells_per_pixel
+  if contract != 'none':
+    cell = cell / float(foreground[1])
   # (The relative 1e-9 keeps float noise from adding a level's cell.)
   max_res = max(min_resolution, int(np.ceil(2 * half / cell * (1 - 1e-9))))
   log2_t = int(np.log2(table_entries_for(max_res, table_factor)))

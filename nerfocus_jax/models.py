@@ -247,6 +247,7 @@ class Grid(nn.Module):
     is_coarse: bool = False,
     wide: Optional[jax.Array] = None,
     contract: str = 'none',
+    foreground: tuple[tuple[float, float, float], float] = ((0, 0, 0), 1.0),
   ) -> tuple[jax.Array, jax.Array]:
     """Features of each frustum, and the part of it inside the box.
 
@@ -264,6 +265,8 @@ class Grid(nn.Module):
         multisample) and its standard deviation are contracted by its own
         Jacobian (contraction.contract_points_and_scales) and the box is
         then in contracted space.
+      foreground: the contraction's unit ball in world units, (centre,
+        radius) (static; Model.foreground_center, Model.foreground_radius).
 
     Returns:
       features [..., n, L * F] and inside [..., n] in [0, 1].
@@ -275,7 +278,10 @@ class Grid(nn.Module):
 
     def read(points, scales):
       if contract != 'none':
-        points, scales = contraction.contract_points_and_scales(points, scales)
+        points = contraction.to_foreground_units(points, *foreground)
+        points, scales = contraction.contract_points_and_scales(
+          points, scales / foreground[1]
+        )
       return grid.encode(
         self.table,
         points,
@@ -432,6 +438,11 @@ class Model(nn.Module):
       isotropic scale), in the box [-2, 2]^3 (the grid's box must be that
       one; the grid sizing binds it). Metric rays only (not NDC).
       gin_configs/unbounded.gin turns it on.
+    foreground_center: with a contraction, the centre of the foreground
+      ball that the contraction leaves as it is (world units).
+    foreground_radius: its radius (> 0): space is read in units of it, so
+      beyond it the contraction squeezes the background into the radius-2
+      ball.
     white_bkgd: composite onto white (set from Config).
     focal_length: focus breathing focal length (world units) or None (set
       from Config).
@@ -450,6 +461,8 @@ class Model(nn.Module):
   coarse_net_width: int = 0
   coarse_field: str = 'mlp'
   contraction: str = 'none'
+  foreground_center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+  foreground_radius: float = 1.0
   white_bkgd: bool = True
   focal_length: Optional[float] = None
 
@@ -482,6 +495,12 @@ class Model(nn.Module):
       raise ValueError(
         "Model.coarse_field = 'proposal_grid' needs Model.encoding = 'grid' "
         "(it covers the grid's box)"
+      )
+    if not self.foreground_radius > 0 or len(self.foreground_center) != 3:
+      raise ValueError(
+        'Model.foreground_center must be 3 numbers and '
+        'Model.foreground_radius > 0, got '
+        f'{self.foreground_center} and {self.foreground_radius}'
       )
     if self.contraction not in contraction.CONTRACTIONS:
       raise ValueError(
@@ -546,9 +565,13 @@ class Model(nn.Module):
         is_coarse,
         wide,
         self.contraction,
+        self._foreground(),
       )
     if self.contraction != 'none':
-      means, covs = contraction.contract_gaussians(means, covs)
+      means, covs = contraction.contract_gaussians(
+        contraction.to_foreground_units(means, *self._foreground()),
+        covs / self.foreground_radius**2,
+      )
     if self.encoding == 'ipe':
       x = coord.integrated_pos_enc(
         means, covs, self.min_deg_point, self.max_deg_point
@@ -558,6 +581,12 @@ class Model(nn.Module):
         means, self.min_deg_point, self.max_deg_point, append_identity=False
       )
     return x, None
+
+  def _foreground(self) -> tuple[tuple[float, float, float], float]:
+    """The contraction's unit ball: (centre, radius) in world units."""
+    return tuple(float(c) for c in self.foreground_center), float(
+      self.foreground_radius
+    )
 
   def _sample(
     self,
@@ -598,7 +627,10 @@ class Model(nn.Module):
     )
     radii = cones.composite_radius(t_mids, profile)
     if self.contraction != 'none':
-      points, radii = contraction.contract_points_and_scales(points, radii)
+      points = contraction.to_foreground_units(points, *self._foreground())
+      points, radii = contraction.contract_points_and_scales(
+        points, radii / self.foreground_radius
+      )
     density_max, density_min = self.proposal(
       points,
       radii,

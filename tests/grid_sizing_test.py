@@ -140,6 +140,15 @@ def test_contracted_sizing_uses_the_fixed_box_and_the_unit_ball():
     contract='mipnerf360',
   )  # fmt: skip
   np.testing.assert_allclose(inside['t_min'], 0.5)
+  # A foreground ball of radius 2 about (1, 0, 0): the nearest camera is 4
+  # from its centre, 2 from the ball; the cell of 2 / 100 in world units is
+  # 1 / 100 in units of the radius, over a side of 4.
+  ball = grid_sizing.sizing_from_scene(
+    *args, contract='mipnerf360', foreground=((1.0, 0.0, 0.0), 2.0)
+  )
+  np.testing.assert_allclose(ball['t_min'], 2.0)
+  np.testing.assert_allclose(ball['cell'], 0.01)
+  assert ball['max_resolution'] == 400
   with pytest.raises(ValueError, match='NDC'):
     grid_sizing.sizing_from_scene(
       centers, -centers, 0.0, 1.0, r0, 'cylinder', True, 16, 14,

@@ -16,6 +16,7 @@ from nerfocus_jax import batching
 from nerfocus_jax import checkpoints
 from nerfocus_jax import cli
 from nerfocus_jax import configs
+from nerfocus_jax import contraction
 from nerfocus_jax import datasets
 from nerfocus_jax import grid
 from nerfocus_jax import models
@@ -736,6 +737,48 @@ def test_contraction_changes_the_reads_and_stays_finite(model_and_rays):
   assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grads))
   with pytest.raises(ValueError, match='Model.contraction must be one of'):
     model.clone(contraction='zipnerf').apply({'params': params}, None, rays, 1)
+
+
+def test_grid_reads_contracted_space_in_foreground_units():
+  """A foreground ball (c, R) reads the grid at contract((x - c) / R) with
+  standard deviations / R: the same features as the unit ball's reads of
+  the Gaussians moved and scaled by hand."""
+  module = models.Grid(
+    scene_sized=False,
+    box_half_size=2.0,
+    max_resolution=32,
+    log2_table_size=10,
+    num_multisamples=1,
+    init_range=0.5,
+  )
+  rng = np.random.default_rng(0)
+  means = jnp.asarray(rng.normal(size=(4, 6, 3)) * 8, jnp.float32)
+  covs = jnp.asarray(rng.uniform(0.01, 0.5, (4, 6, 3)), jnp.float32)
+  center, radius = (1.0, -2.0, 0.5), 3.0
+  args = (None, None, None, None)
+  variables = module.init(jax.random.PRNGKey(0), *args, (means, covs))
+  moved = contraction.to_foreground_units(means, center, radius)
+  ball = module.apply(
+    variables, *args, (means, covs), False, None, 'mipnerf360',
+    (center, radius),
+  )  # fmt: skip
+  unit = module.apply(
+    variables, *args, (moved, covs / radius**2), False, None, 'mipnerf360'
+  )
+  np.testing.assert_allclose(ball[0], unit[0], rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(ball[1], unit[1])
+  # And the ball changes the reads (a different radius is another space).
+  other = module.apply(
+    variables, *args, (means, covs), False, None, 'mipnerf360', (center, 1.0)
+  )
+  assert np.abs(np.asarray(other[0] - ball[0])).max() > 1e-3
+
+
+def test_foreground_radius_must_be_positive(model_and_rays):
+  model, params, rays = model_and_rays
+  bad = model.clone(contraction='mipnerf360', foreground_radius=0.0)
+  with pytest.raises(ValueError, match='Model.foreground_radius > 0'):
+    bad.apply({'params': params}, None, rays, 1)
 
 
 def test_contraction_needs_the_contracted_grid_box(debug_config):
