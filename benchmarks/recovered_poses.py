@@ -1,7 +1,7 @@
 """Training on SfM-recovered poses against training on the true ones.
 
   python benchmarks/recovered_poses.py [--scene=data/validation/forward_10]
-    [--steps=1500] [--upsample=2] [--no_metric_control]
+    [--steps=1500] [--upsample=2] [--seed=0] [--no_metric_control]
     [--work_dir=/tmp/nerfocus_recovered_poses] [--name=recovered_poses]
 
 Issue 28's measurement: a user's photos go through tools/process_photos.py
@@ -167,6 +167,14 @@ def true_focal(scene: str) -> float:
 def train_and_eval(name, gin_files, bindings, data_dir, work_dir, steps):
   """Trains (or reuses) WORK_DIR/name for steps, scores it at A = 0."""
   train_dir = os.path.join(work_dir, name)
+  if common.has_checkpoint(train_dir) and (
+    not common.trained_to(train_dir, steps)
+    or common.trained_to(train_dir, steps + 1)
+  ):
+    raise SystemExit(
+      f'{train_dir} holds a run of other than {steps} steps: remove it or '
+      'use another --work_dir'
+    )
   bindings = list(bindings) + [
     f'Config.max_steps = {steps}',
     'Config.eval_every = 0',
@@ -210,6 +218,9 @@ def parse_args(argv=None) -> argparse.Namespace:
   parser.add_argument('--steps', type=int, default=1500)
   parser.add_argument('--upsample', type=int, default=2)
   parser.add_argument(
+    '--seed', type=int, default=0, help='Config.seed of every run.'
+  )
+  parser.add_argument(
     '--no_metric_control',
     action='store_true',
     help='Skip the true_metric control run.',
@@ -229,6 +240,7 @@ def main(argv=None):
   out = os.path.join(common.results_dir(BENCHMARK), f'{args.name}.json')
   report = {'scene': args.scene, 'steps': args.steps}
   report['upsample'] = args.upsample
+  seed = (f'Config.seed = {args.seed}',) if args.seed else ()
 
   # 1. Poses from the photos.
   colmap_scene = os.path.join(args.work_dir, 'colmap_scene')
@@ -305,7 +317,7 @@ def main(argv=None):
   report['runs'] = {}
   for name, gin_files, bindings, data_dir in runs:
     report['runs'][name] = train_and_eval(
-      name, gin_files, bindings, data_dir, args.work_dir, args.steps
+      name, gin_files, bindings + seed, data_dir, args.work_dir, args.steps
     )
     gaps = {}
     for other in ('true_ndc', 'true_metric'):
