@@ -127,9 +127,17 @@ CONFIGS = {
   'grid_proposal_cone': DEFAULT.plus(
     _gin('fields/grid_proposal.gin'), _gin('fields/grid_proposal_cone.gin')
   ),
+  # The default not told the background colour: for photos whose backdrop
+  # is in the image (tools/flatten_alpha.py).
+  'default_no_bkgd': DEFAULT.plus(bindings=('Config.white_bkgd = False',)),
   # Unbounded scenes: mip-NeRF 360's contraction, samples in disparity and
   # the proposal grid (gin_configs/unbounded.gin).
   'unbounded': DEFAULT.plus(_gin('unbounded.gin')),
+  # The same for an object scene (the Blender layout's objects fit in a
+  # ball of radius 1.3): the backdrop of its photos goes to the far 1e3.
+  'unbounded_object': DEFAULT.plus(
+    _gin('unbounded.gin'), bindings=('Model.foreground_radius = 1.5',)
+  ),
   'ipe': IPE,
   'ipe_anneal': IPE.plus(ANNEAL),
   # mip-NeRF: the IPE MLP without P-training.

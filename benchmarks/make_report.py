@@ -846,6 +846,32 @@ def exposure_section(report, result):
   return lines + ['']
 
 
+def recovered_poses_section(report, result):
+  """Training on structure-from-motion poses against the true ones."""
+  sfm, err, focal = report['sfm'], report['pose_errors'], report['focal_px']
+  lines = _notes(report, result) + [
+    f'Scene `{report["scene"]}`, {report["steps"]} steps per run. '
+    f'Structure from motion: {sfm["registered"]} of {sfm["total"]} photos '
+    f'registered, {sfm["num_points"]:,} points, '
+    f'{sfm["reprojection_error_px"]:.2f} px mean reprojection error; after '
+    f'the alignment, rotation {err["rotation_deg_max"]:.2f} deg max '
+    f'({err["rotation_deg_mean"]:.2f} mean), centres '
+    f'{err["centre_percent_max"]:.1f} % of the scene radius max '
+    f'({err["centre_percent_mean"]:.1f} mean); focal {focal["recovered"]:.1f}'
+    f' px recovered against {focal["true"]:.1f} true.',
+    '',
+    '| run | configs | A = 0 PSNR | SSIM | LPIPS | train CPU s |',
+    '|---|---|---|---|---|---|',
+  ]
+  for name, r in report['runs'].items():
+    configs = ', '.join(f'`{c}`' for c in r['gin_configs'])
+    lines.append(
+      f'| {name} | {configs} | {r["psnr"]:.2f} | {r["ssim"]:.4f} | '
+      f'{_lpips(r.get("lpips"))} | {r["train_cpu_seconds"]:.0f} |'
+    )
+  return lines + ['']
+
+
 @dataclasses.dataclass(frozen=True)
 class Section:
   """A kind of section of the report.
@@ -943,6 +969,11 @@ SECTIONS = (
     'Train steps timed side by side: per-photo exposure ({stem})',
     'exposure/step_time*.json',
     grid_speed_interleaved_section,
+  ),
+  Section(
+    'Training on recovered poses ({stem})',
+    'recovered_poses/recovered_poses*.json',
+    recovered_poses_section,
   ),
   Section(
     'Data parallelism: train rays/s against device count',
