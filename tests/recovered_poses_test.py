@@ -3,6 +3,7 @@
 import os
 
 from bench_util import load_benchmark
+import gin
 import numpy as np
 from PIL import Image
 import pytest
@@ -55,7 +56,12 @@ def test_split_matching(bench):
 
 def test_llff_test_split_is_every_eighth_by_name(bench):
   scene = os.path.join(REPO, 'data', 'demo_llff')
-  ds = bench._dataset(bench.TRUE_GIN, (), scene, 'test')
+  try:
+    ds = bench._dataset(bench.TRUE_GIN, (), scene, 'test')
+  finally:
+    # The LLFF bindings (Config.use_ndc among them) must not reach the
+    # tests after this one that build a Config directly.
+    gin.clear_config()
   assert ds.names == ['image000.png', 'image008.png', 'image016.png']
 
 
