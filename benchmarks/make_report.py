@@ -872,6 +872,25 @@ def recovered_poses_section(report, result):
   return lines + ['']
 
 
+def viewer_latency_section(report, result):
+  """The viewer's preview and full-image times per config."""
+  lines = _notes(report, result) + [
+    f'Scene `{report["data_dir"]}`; medians over the focus changes.',
+    '',
+    '| config | params | preview after a change (s) | preview px | '
+    'full image (s) | full image px | peak RSS (MiB) |',
+    '|---|---|---|---|---|---|---|',
+  ]
+  for name, r in report['results'].items():
+    lines.append(
+      f'| {result.names(name)} | {r["num_params"]:,} | '
+      f'{r["preview_after_change_s"]:.3f} | {r["preview_height_px"]} | '
+      f'{r["full_image_s"]:.2f} | {r["full_image_height_px"]} | '
+      f'{r["peak_rss_mib"]:.0f} |'
+    )
+  return lines + ['']
+
+
 @dataclasses.dataclass(frozen=True)
 class Section:
   """A kind of section of the report.
@@ -974,6 +993,11 @@ SECTIONS = (
     'Training on recovered poses ({stem})',
     'recovered_poses/recovered_poses*.json',
     recovered_poses_section,
+  ),
+  Section(
+    'Viewer latency: side by side ({stem})',
+    'viewer_latency/viewer_latency_*.json',
+    viewer_latency_section,
   ),
   Section(
     'Data parallelism: train rays/s against device count',

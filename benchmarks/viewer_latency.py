@@ -2,7 +2,7 @@
 
   python benchmarks/viewer_latency.py [--configs=ipe,default,grid_multisample]
     [--data_dir=data/validation/object_1] [--changes=8]
-    [--work_dir=/tmp/nerfocus_viewer_latency]
+    [--work_dir=/tmp/nerfocus_viewer_latency] [--name=viewer_latency]
 
 For each config (a name from common.CONFIGS or NAME=a.gin+b.gin, the
 default config plus those overlays, on the scene's layout): a short
@@ -17,7 +17,7 @@ are the seconds from the request to its preview frame and to its final
 frame, medians over --changes, with the preview level chosen, the peak
 resident memory of the process and the field's parameter count. The goal
 (issue 16) is a preview within 0.3 s. Writes
-benchmarks/results/viewer_latency/viewer_latency.json.
+benchmarks/results/viewer_latency/NAME.json.
 """
 
 import argparse
@@ -144,6 +144,11 @@ def main():
   parser.add_argument('--steps', type=int, default=100)
   parser.add_argument('--changes', type=int, default=8)
   parser.add_argument('--work_dir', default='/tmp/nerfocus_viewer_latency')
+  parser.add_argument(
+    '--name',
+    default=BENCHMARK,
+    help='the results file: benchmarks/results/viewer_latency/NAME.json',
+  )
   parser.add_argument('--measure', help=argparse.SUPPRESS)
   args = parser.parse_args()
   os.chdir(common.REPO)  # gin includes are relative to the repository.
@@ -200,7 +205,7 @@ def main():
     'data_dir': os.path.relpath(args.data_dir, common.REPO),
     'results': results,
   }
-  path = os.path.join(common.results_dir(BENCHMARK), f'{BENCHMARK}.json')
+  path = os.path.join(common.results_dir(BENCHMARK), f'{args.name}.json')
   with open(path, 'w') as f:
     json.dump(report, f, indent=2)
   print(f'wrote {os.path.relpath(path, common.REPO)}')
