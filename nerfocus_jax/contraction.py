@@ -29,6 +29,11 @@ render.py), so the lens conventions are unchanged.
 import jax
 import jax.numpy as jnp
 
+# A foreground ball (centre, radius) in world units; the unit ball about the
+# origin unless a scene says otherwise (Model.foreground_center, _radius).
+Foreground = tuple[tuple[float, float, float], float]
+UNIT_BALL: Foreground = ((0.0, 0.0, 0.0), 1.0)
+
 # Model.contraction's values: none, or mip-NeRF 360's (this module).
 CONTRACTIONS = ('none', 'mipnerf360')
 # The field's box in contracted space: the cube around the radius-2 ball.
@@ -119,27 +124,6 @@ def contract_scale_factor(x: jax.Array) -> jax.Array:
   return jnp.where(outside, factor, 1.0)[..., 0]
 
 
-def contract_gaussians(
-  means: jax.Array, covs: jax.Array
-) -> tuple[jax.Array, jax.Array]:
-  """Diagonal Gaussians pushed through contract by linearisation.
-
-  mip-NeRF 360, Sec. 2.2: the mean is contracted and the covariance is
-  J diag(covs) J^T with J the Jacobian at the mean; its diagonal is
-  sum_k J_ik^2 covs_k (the off-diagonal terms, which the axis-aligned IPE
-  does not read, are dropped).
-
-  Args:
-    means: [..., 3] Gaussian means (world units).
-    covs: [..., 3] covariance diagonals (world units^2).
-
-  Returns:
-    The contracted means [..., 3] and covariance diagonals [..., 3].
-  """
-  jac = contract_jacobian(means)
-  return contract(means), jnp.einsum('...ik,...k->...i', jac**2, covs)
-
-
 def to_foreground_units(
   points: jax.Array, center: tuple[float, float, float], radius: float
 ) -> jax.Array:
@@ -152,8 +136,33 @@ def to_foreground_units(
   return (points - jnp.asarray(center, points.dtype)) / radius
 
 
+def contract_gaussians(
+  means: jax.Array, covs: jax.Array, foreground: Foreground = UNIT_BALL
+) -> tuple[jax.Array, jax.Array]:
+  """Diagonal Gaussians pushed through contract by linearisation.
+
+  mip-NeRF 360, Sec. 2.2: the mean is contracted and the covariance is
+  J diag(covs) J^T with J the Jacobian at the mean; its diagonal is
+  sum_k J_ik^2 covs_k (the off-diagonal terms, which the axis-aligned IPE
+  does not read, are dropped).
+
+  Args:
+    means: [..., 3] Gaussian means (world units).
+    covs: [..., 3] covariance diagonals (world units^2).
+    foreground: the ball contract leaves as it is, (centre, radius) in
+      world units: the Gaussians are first put in units of it.
+
+  Returns:
+    The contracted means [..., 3] and covariance diagonals [..., 3].
+  """
+  means = to_foreground_units(means, *foreground)
+  covs = covs / foreground[1] ** 2
+  jac = contract_jacobian(means)
+  return contract(means), jnp.einsum('...ik,...k->...i', jac**2, covs)
+
+
 def contract_points_and_scales(
-  points: jax.Array, scales: jax.Array
+  points: jax.Array, scales: jax.Array, foreground: Foreground = UNIT_BALL
 ) -> tuple[jax.Array, jax.Array]:
   """Points and their isotropic standard deviations through contract.
 
@@ -163,8 +172,12 @@ def contract_points_and_scales(
   Args:
     points: [..., 3] points (world units).
     scales: [...] their standard deviations (world units).
+    foreground: the ball contract leaves as it is, (centre, radius) in
+      world units: the points and scales are first put in units of it.
 
   Returns:
     The contracted points [..., 3] and standard deviations [...].
   """
+  points = to_foreground_units(points, *foreground)
+  scales = scales / foreground[1]
   return contract(points), scales * contract_scale_factor(points)

@@ -126,7 +126,7 @@ def metric_box(
 def contracted_box(
   camera_centers: np.ndarray,
   near: float,
-  foreground: tuple[tuple[float, float, float], float] = ((0, 0, 0), 1.0),
+  foreground: contraction.Foreground = contraction.UNIT_BALL,
 ) -> tuple[np.ndarray, float, float]:
   """The box of a contracted scene and the nearest depth in the unit ball.
 
@@ -195,7 +195,7 @@ def sizing_from_scene(
   cells_per_pixel: Optional[float] = None,
   pixel_spacing: Optional[float] = None,
   contract: str = 'none',
-  foreground: tuple[tuple[float, float, float], float] = ((0, 0, 0), 1.0),
+  foreground: contraction.Foreground = contraction.UNIT_BALL,
 ) -> dict[str, Any]:
   """Sizes a grid by the scene (the module docstring states the rule).
 

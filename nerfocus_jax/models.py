@@ -247,7 +247,7 @@ class Grid(nn.Module):
     is_coarse: bool = False,
     wide: Optional[jax.Array] = None,
     contract: str = 'none',
-    foreground: tuple[tuple[float, float, float], float] = ((0, 0, 0), 1.0),
+    foreground: contraction.Foreground = contraction.UNIT_BALL,
   ) -> tuple[jax.Array, jax.Array]:
     """Features of each frustum, and the part of it inside the box.
 
@@ -278,9 +278,8 @@ class Grid(nn.Module):
 
     def read(points, scales):
       if contract != 'none':
-        points = contraction.to_foreground_units(points, *foreground)
         points, scales = contraction.contract_points_and_scales(
-          points, scales / foreground[1]
+          points, scales, foreground
         )
       return grid.encode(
         self.table,
@@ -569,8 +568,7 @@ class Model(nn.Module):
       )
     if self.contraction != 'none':
       means, covs = contraction.contract_gaussians(
-        contraction.to_foreground_units(means, *self._foreground()),
-        covs / self.foreground_radius**2,
+        means, covs, self._foreground()
       )
     if self.encoding == 'ipe':
       x = coord.integrated_pos_enc(
@@ -627,9 +625,8 @@ class Model(nn.Module):
     )
     radii = cones.composite_radius(t_mids, profile)
     if self.contraction != 'none':
-      points = contraction.to_foreground_units(points, *self._foreground())
       points, radii = contraction.contract_points_and_scales(
-        points, radii / self.foreground_radius
+        points, radii, self._foreground()
       )
     density_max, density_min = self.proposal(
       points,
