@@ -872,6 +872,41 @@ def recovered_poses_section(report, result):
   return lines + ['']
 
 
+def published_poses_section(report, result):
+  """Structure from motion on real photos against their published poses."""
+  sfm, pub = report['sfm'], report['intrinsics']['published']
+  rec = report['intrinsics']['recovered']
+  lines = _notes(report, result) + [
+    f'Photos `{report["photos"]}` ({sfm["total"]}; the published file names '
+    f'{sfm["published_frames"]}): {sfm["registered"]} registered, '
+    f'{sfm["num_points"]:,} points, {sfm["reprojection_error_px"]:.2f} px '
+    f'mean reprojection error, {sfm["camera_model"]} camera. Focal '
+    f'{rec["fl_x"]:.1f} / {rec["fl_y"]:.1f} px recovered against '
+    f'{pub.get("fl_x", float("nan")):.1f} / {pub.get("fl_y", float("nan")):.1f}'
+    ' published.',
+    '',
+    '| comparison | photos | rotation max (deg) | rotation mean (deg) | '
+    'centre max (% of spread) | centre mean (%) |',
+    '|---|---|---|---|---|---|',
+  ]
+  rows = [('after the Umeyama alignment', report['pose_differences'])]
+  if 'pose_differences_same_principal_point' in report:
+    rows.append(
+      (
+        "and each camera turned by the principal points' difference "
+        f'({report["principal_point_turn_deg"]:.2f} deg)',
+        report['pose_differences_same_principal_point'],
+      )
+    )
+  for what, d in rows:
+    lines.append(
+      f'| {what} | {d["photos"]} | {d["rotation_deg_max"]:.3f} | '
+      f'{d["rotation_deg_mean"]:.3f} | {d["centre_percent_max"]:.2f} | '
+      f'{d["centre_percent_mean"]:.2f} |'
+    )
+  return lines + ['']
+
+
 def viewer_latency_section(report, result):
   """The viewer's preview and full-image times per config."""
   lines = _notes(report, result) + [
@@ -993,6 +1028,11 @@ SECTIONS = (
     'Training on recovered poses ({stem})',
     'recovered_poses/recovered_poses*.json',
     recovered_poses_section,
+  ),
+  Section(
+    'Poses of real photos against the published ones ({stem})',
+    'published_poses/*.json',
+    published_poses_section,
   ),
   Section(
     'Viewer latency: side by side ({stem})',

@@ -1,0 +1,85 @@
+"""benchmarks/published_poses.py: its cheap parts, on tiny inputs."""
+
+import json
+
+from bench_util import load_benchmark
+import numpy as np
+import pytest
+
+from nerfocus_jax import pose_align
+
+
+@pytest.fixture(scope='module')
+def bench():
+  return load_benchmark('published_poses')
+
+
+def _rotation(axis, degrees):
+  axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+  k = np.array(
+    [[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]]
+  )
+  theta = np.radians(degrees)
+  return np.eye(3) + np.sin(theta) * k + (1 - np.cos(theta)) * k @ k
+
+
+def test_principal_point_turn_moves_the_axis_to_the_offset_pixel(bench):
+  focal, offset = 1000.0, (15.0, -8.0)
+  turn = bench.principal_point_turn(offset, focal)
+  np.testing.assert_allclose(turn.T @ turn, np.eye(3), atol=1e-12)
+  # The camera's -z axis turned points through pixel (dx, dy) of an OpenCV
+  # image: NeRF camera axes (dx, -dy, -f).
+  want = np.array([offset[0], -offset[1], -focal])
+  np.testing.assert_allclose(
+    turn @ np.array([0.0, 0.0, -1.0]), want / np.linalg.norm(want), atol=1e-12
+  )
+  angle = pose_align.rotation_angles_deg(np.eye(3), turn)
+  np.testing.assert_allclose(
+    angle, np.degrees(np.arctan(np.hypot(*offset) / focal)), rtol=1e-9
+  )
+  np.testing.assert_array_equal(
+    bench.principal_point_turn((0, 0), focal), np.eye(3)
+  )
+
+
+def test_compare_removes_a_principal_point_turn(bench):
+  rng = np.random.default_rng(1)
+  published = {}
+  for i in range(8):
+    c2w = np.zeros((3, 4))
+    c2w[:, :3] = _rotation(rng.normal(size=3), rng.uniform(0, 40))
+    c2w[:, 3] = rng.normal(size=3)
+    published[f'{i:04d}.jpg'] = c2w
+  # The recovered world is a similarity of the published one, and its
+  # cameras have the principal point 12 px away: each turned by the
+  # inverse of that offset's turn.
+  turn = bench.principal_point_turn((12.0, 5.0), 900.0)
+  world = pose_align.Similarity(0.5, _rotation([1, 0, 2], 70), np.ones(3))
+  recovered = {}
+  for name, c2w in published.items():
+    moved = world.apply_poses(c2w[None])[0]
+    moved[:, :3] = moved[:, :3] @ turn.T
+    recovered[name] = moved
+  recovered['extra.jpg'] = np.eye(4)[:3]  # in one set only: left out
+  raw = bench.compare(recovered, published)
+  assert raw['photos'] == 8
+  np.testing.assert_allclose(
+    raw['rotation_deg_max'], np.degrees(np.arctan(13.0 / 900.0)), rtol=1e-6
+  )
+  assert raw['centre_percent_max'] < 1e-6
+  fixed = bench.compare(recovered, published, turn)
+  # (arccos near 1 resolves about 1e-6 degrees.)
+  assert fixed['rotation_deg_max'] < 1e-4
+
+
+def test_published_poses_reads_names_and_intrinsics(bench, tmp_path):
+  frames = [
+    {'file_path': f'images/{i:04d}.jpg', 'transform_matrix': np.eye(4).tolist()}
+    for i in range(3)
+  ]
+  path = tmp_path / 'transforms.json'
+  path.write_text(json.dumps({'fl_x': 100.0, 'cx': 4.0, 'frames': frames}))
+  poses, intrinsics = bench.published_poses(str(path))
+  assert sorted(poses) == ['0000.jpg', '0001.jpg', '0002.jpg']
+  assert poses['0000.jpg'].shape == (3, 4)
+  assert intrinsics == {'fl_x': 100.0, 'cx': 4.0}
