@@ -194,38 +194,19 @@ def scene_layout(data_dir: str) -> str:
   return utils.load_json(os.path.join(data_dir, 'scene_info.json'))['layout']
 
 
-# The foreground ball's radius for an unbounded scene (with a contraction,
-# what it leaves as it is), about the training cameras' mean centre: chosen
-# by hand for the walk-around scene, whose near objects stand 2.3 to 3.6
-# from the cameras' axis and mid objects from 5 on (docs/scenes.md).
-UNBOUNDED_FOREGROUND_RADIUS = 4.0
-
-
 def scene_bindings(data_dir: str) -> tuple[str, ...]:
   """Gin bindings a scene needs beyond its layout's config files.
 
   An unbounded scene (scene_info.json 'bounded': false, the walk-around)
   gets the near and far its scene_info.json recommends instead of the
-  Blender layout's near 2 / far 6, and the foreground ball that a
-  contraction (Model.contraction) leaves as it is: centred on the training
-  cameras' mean, of radius UNBOUNDED_FOREGROUND_RADIUS; every other scene
-  none.
+  Blender layout's near 2 / far 6; every other scene none. (A contraction's
+  foreground ball comes from the training cameras: unbounded.gin,
+  grid_sizing.foreground_from_cameras.)
   """
   info = utils.load_json(os.path.join(data_dir, 'scene_info.json'))
   if info.get('bounded', True):
     return ()
-  frames = utils.load_json(os.path.join(data_dir, 'transforms_train.json'))[
-    'frames'
-  ]
-  poses = np.asarray([f['transform_matrix'] for f in frames], np.float64)
-  centre = np.mean(poses[:, :3, 3], axis=0)
-  centre = ', '.join(f'{c:.4g}' for c in centre)
-  return (
-    f'Config.near = {info["near"]}',
-    f'Config.far = {info["far"]}',
-    f'Model.foreground_center = ({centre})',
-    f'Model.foreground_radius = {UNBOUNDED_FOREGROUND_RADIUS}',
-  )
+  return (f'Config.near = {info["near"]}', f'Config.far = {info["far"]}')
 
 
 def gin_fingerprint(gin_files: list[str], bindings=()) -> str:

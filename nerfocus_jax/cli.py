@@ -272,6 +272,9 @@ def _size_grid_for(
     only their own process's cameras).
   """
   c2w = np.asarray(dataset.camtoworlds)
+  foreground = (model.foreground_center, model.foreground_radius)
+  if model.contraction != 'none' and model.foreground_radius is None:
+    foreground = grid_sizing.foreground_from_cameras(c2w, float(dataset.near))
   spacing = None
   if grid.cells_per_pixel is not None:
     spacing = grid_sizing.finest_pixel_spacing(
@@ -291,12 +294,13 @@ def _size_grid_for(
     cells_per_pixel=grid.cells_per_pixel,
     pixel_spacing=spacing,
     contract=model.contraction,
-    foreground=(model.foreground_center, model.foreground_radius),
+    foreground=foreground,
   )
   if jax.process_count() > 1:
     flat = np.array(
       [*sizing['box_center'], sizing['box_half_size']]
-      + [sizing['max_resolution'], sizing['log2_table_size']],
+      + [sizing['max_resolution'], sizing['log2_table_size']]
+      + [*foreground[0], foreground[1]],
       np.float64,
     )
     flat = np.asarray(multihost_utils.broadcast_one_to_all(flat))
@@ -306,6 +310,11 @@ def _size_grid_for(
       max_resolution=int(flat[4]),
       log2_table_size=int(flat[5]),
     )
+    if 'foreground_radius' in sizing:
+      sizing.update(
+        foreground_center=tuple(float(c) for c in flat[6:9]),
+        foreground_radius=float(flat[9]),
+      )
   return sizing
 
 

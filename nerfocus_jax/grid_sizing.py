@@ -11,7 +11,9 @@ The rule, from explicit scene quantities (no gin, no files):
   read in units of their foreground ball, Model.foreground_center and
   foreground_radius R): the fixed cube [-2, 2]^3 around the radius-2 ball
   that the contraction maps all of space into, whatever the cameras and
-  far are.
+  far are. The ball is the user's, or with foreground_radius None the one
+  the training cameras give (foreground_from_cameras): mip-NeRF 360's
+  normalisation, every camera inside it.
 * finest resolution: c cells per pixel spacing at the nearest depth in the
   box, n_max = ceil(2 h c / spacing) and at least min_resolution. At depth
   t_min = max(near, the nearest camera's distance to the box) a cone's
@@ -42,6 +44,7 @@ from typing import Optional
 
 import numpy as np
 
+from nerfocus_jax import capture_frame
 from nerfocus_jax import cones
 from nerfocus_jax import contraction
 
@@ -121,6 +124,35 @@ def metric_box(
   outside = np.maximum(np.abs(centers - center) - half, 0.0)
   t_min = max(near, float(np.linalg.norm(outside, axis=-1).min()))
   return center, half, t_min
+
+
+def foreground_from_cameras(
+  c2ws: np.ndarray, near: float
+) -> contraction.Foreground:
+  """A contracted scene's foreground ball, from its training cameras.
+
+  mip-NeRF 360's normalisation: the smallest ball about the centre that
+  holds every camera. The centre is where the optical axes of an
+  object-centred capture meet (capture_frame.object_centre), else the
+  cameras' mean (a walk-around or forward-facing capture). The radius is at
+  least near, so a single camera (or cameras at one point) still gets a
+  ball.
+
+  Args:
+    c2ws: [N, 3, 4] (or [N, 4, 4]) training camera-to-world matrices,
+      NeRF convention, world units.
+    near: near bound on depth (> 0).
+
+  Returns:
+    (centre, radius): a tuple of 3 floats and a float, world units.
+  """
+  c2ws = np.asarray(c2ws, np.float64)[:, :3, :4]
+  centers = c2ws[:, :3, 3]
+  centre = capture_frame.object_centre(c2ws)
+  if centre is None:
+    centre = centers.mean(0)
+  radius = max(float(np.linalg.norm(centers - centre, axis=-1).max()), near)
+  return tuple(float(c) for c in centre), radius
 
 
 def contracted_box(
@@ -271,21 +303,41 @@ def sizing_from_scene(
   if cells_per_pixel is not None:
     sizing.update(cells_per_pixel=cells_per_pixel, pixel_spacing=pixel_spacing)
   if contract != 'none':
-    sizing['contraction'] = contract
+    sizing.update(
+      contraction=contract,
+      foreground_center=tuple(float(c) for c in foreground[0]),
+      foreground_radius=float(foreground[1]),
+    )
   return sizing
 
 
 def sizing_bindings(sizing: dict[str, Any]) -> dict[str, Any]:
-  """The gin bindings ('Grid.KEY': value) of a sizing's SIZED_KEYS."""
-  return {
+  """The gin bindings of a sizing ('Scope.name': value).
+
+  'Grid.KEY' of SIZED_KEYS, and a contracted sizing's foreground ball
+  (Model.foreground_center and Model.foreground_radius; a sizing recorded
+  before the ball was binds none).
+  """
+  bindings = {
     f'Grid.{key}': tuple(sizing[key]) if key == 'box_center' else sizing[key]
     for key in SIZED_KEYS
   }
+  if 'foreground_radius' in sizing:
+    bindings['Model.foreground_center'] = tuple(sizing['foreground_center'])
+    bindings['Model.foreground_radius'] = sizing['foreground_radius']
+  return bindings
 
 
 def describe(sizing: dict[str, Any]) -> str:
-  """One line for the log: the box, the finest cell and the table."""
+  """One line for the log: the box, the finest cell, the table, the ball."""
   contracted = sizing.get('contraction', 'none')
+  ball = ''
+  if 'foreground_radius' in sizing:
+    centre = ', '.join(f'{c:.3g}' for c in sizing['foreground_center'])
+    ball = (
+      f'; foreground ball centre ({centre}), radius '
+      f'{sizing["foreground_radius"]:.4g}'
+    )
   return (
     ('' if contracted == 'none' else f'{contracted} contracted ')
     + 'box centre '
@@ -293,5 +345,5 @@ def describe(sizing: dict[str, Any]) -> str:
     f'{sizing["box_half_size"]:.4g}; finest cell '
     f'{sizing.get("cell", float("nan")):.3g} at depth '
     f'{sizing.get("t_min", float("nan")):.3g} -> max resolution '
-    f'{sizing["max_resolution"]}; table 2^{sizing["log2_table_size"]}'
+    f'{sizing["max_resolution"]}; table 2^{sizing["log2_table_size"]}' + ball
   )

@@ -441,7 +441,9 @@ class Model(nn.Module):
       ball that the contraction leaves as it is (world units).
     foreground_radius: its radius (> 0): space is read in units of it, so
       beyond it the contraction squeezes the background into the radius-2
-      ball.
+      ball. None: the ball that holds the training cameras
+      (grid_sizing.foreground_from_cameras), which train.py's scene-sized
+      grid finds and binds (centre too) and records in the run directory.
     white_bkgd: composite onto white (set from Config).
     focal_length: focus breathing focal length (world units) or None (set
       from Config).
@@ -461,7 +463,7 @@ class Model(nn.Module):
   coarse_field: str = 'mlp'
   contraction: str = 'none'
   foreground_center: tuple[float, float, float] = (0.0, 0.0, 0.0)
-  foreground_radius: float = 1.0
+  foreground_radius: Optional[float] = 1.0
   white_bkgd: bool = True
   focal_length: Optional[float] = None
 
@@ -495,7 +497,15 @@ class Model(nn.Module):
         "Model.coarse_field = 'proposal_grid' needs Model.encoding = 'grid' "
         "(it covers the grid's box)"
       )
-    if not self.foreground_radius > 0 or len(self.foreground_center) != 3:
+    if self.foreground_radius is None:
+      if self.contraction != 'none':
+        raise ValueError(
+          'Model.foreground_radius = None (the ball of the training cameras) '
+          "is found by train.py's scene-sized grid (Model.encoding = 'grid', "
+          'Grid.scene_sized = True); otherwise bind Model.foreground_center '
+          'and Model.foreground_radius'
+        )
+    elif not self.foreground_radius > 0 or len(self.foreground_center) != 3:
       raise ValueError(
         'Model.foreground_center must be 3 numbers and '
         'Model.foreground_radius > 0, got '

@@ -156,3 +156,58 @@ def test_contracted_sizing_uses_the_fixed_box_and_the_unit_ball():
     )  # fmt: skip
   with pytest.raises(ValueError, match='contraction must be one of'):
     grid_sizing.sizing_from_scene(*args, contract='zipnerf')
+  # A contracted sizing records its ball and binds it; a plain one neither.
+  assert ball['foreground_center'] == (1.0, 0.0, 0.0)
+  assert ball['foreground_radius'] == 2.0
+  bindings = grid_sizing.sizing_bindings(ball)
+  assert bindings['Model.foreground_center'] == (1.0, 0.0, 0.0)
+  assert bindings['Model.foreground_radius'] == 2.0
+  assert 'foreground ball centre (1, 0, 0), radius 2' in (
+    grid_sizing.describe(ball)
+  )
+  assert not any(
+    key.startswith('Model.') for key in grid_sizing.sizing_bindings(plain)
+  )
+
+
+def _look_at(centers, targets):
+  """[N, 3, 4] NeRF camera-to-world matrices (the camera looks down -z)."""
+  poses = []
+  for center, target in zip(centers, targets, strict=True):
+    back = center - target
+    back = back / np.linalg.norm(back)
+    right = np.cross([0.0, 0.0, 1.0], back)
+    right = right / np.linalg.norm(right)
+    up = np.cross(back, right)
+    poses.append(np.stack([right, up, back, center], axis=-1))
+  return np.asarray(poses)
+
+
+def test_foreground_from_cameras_holds_every_camera():
+  """The cameras' ball: centred where an orbit's axes meet, else on the
+  cameras' mean, radius the farthest camera, at least near."""
+  angles = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+  ring = np.stack([np.cos(angles), np.sin(angles), 0.3 * np.sin(3 * angles)])
+  target = np.array([1.0, 2.0, 0.5])
+  # An orbit of radius about 3 looking at the target.
+  orbit = target + 3.0 * ring.T
+  centre, radius = grid_sizing.foreground_from_cameras(
+    _look_at(orbit, [target] * 12), 0.5
+  )
+  np.testing.assert_allclose(centre, target, atol=1e-6)
+  want = np.linalg.norm(orbit - target, axis=-1).max()
+  np.testing.assert_allclose(radius, want, rtol=1e-9)
+  # A walk-around: cameras on a small circle looking outward. Their axes
+  # meet behind them, so the centre is the cameras' mean.
+  inner = np.array([0.0, 0.0, 1.5]) + 0.5 * ring.T
+  centre, radius = grid_sizing.foreground_from_cameras(
+    _look_at(inner, 2 * inner - np.array([0.0, 0.0, 1.5])), 0.1
+  )
+  np.testing.assert_allclose(centre, inner.mean(0), atol=1e-9)
+  want = np.linalg.norm(inner - inner.mean(0), axis=-1).max()
+  np.testing.assert_allclose(radius, want, rtol=1e-9)
+  # One camera: a ball of radius near about it.
+  one = _look_at(orbit[:1], [target])
+  centre, radius = grid_sizing.foreground_from_cameras(one, 0.7)
+  np.testing.assert_allclose(centre, orbit[0], atol=1e-12)
+  assert radius == 0.7

@@ -19,6 +19,7 @@ from nerfocus_jax import configs
 from nerfocus_jax import contraction
 from nerfocus_jax import datasets
 from nerfocus_jax import grid
+from nerfocus_jax import grid_sizing
 from nerfocus_jax import models
 from nerfocus_jax import stepfun
 from nerfocus_jax import train_utils
@@ -779,6 +780,15 @@ def test_foreground_radius_must_be_positive(model_and_rays):
   bad = model.clone(contraction='mipnerf360', foreground_radius=0.0)
   with pytest.raises(ValueError, match='Model.foreground_radius > 0'):
     bad.apply({'params': params}, None, rays, 1)
+  # None (the cameras' ball) is bound by the scene-sized grid's sizing; a
+  # model without one cannot contract.
+  unsized = model.clone(contraction='mipnerf360', foreground_radius=None)
+  with pytest.raises(ValueError, match='scene-sized grid'):
+    unsized.apply({'params': params}, None, rays, 1)
+  # Uncontracted, the ball is unused.
+  plain = model.clone(foreground_radius=None)
+  out = plain.apply({'params': params}, None, rays, 1)
+  assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(out))
 
 
 def test_contraction_needs_the_contracted_grid_box(debug_config):
@@ -801,7 +811,12 @@ UNBOUNDED_GIN = os.path.join(configs.REPO_DIR, 'gin_configs', 'unbounded.gin')
   'bindings',
   [
     (*_GRID_BINDINGS, 'ProposalGrid.resolution = 8'),
-    ("Model.coarse_field = 'mlp'", "Model.encoding = 'ipe'"),
+    # IPE has no scene-sized grid to find the cameras' ball: bind one.
+    (
+      "Model.coarse_field = 'mlp'",
+      "Model.encoding = 'ipe'",
+      'Model.foreground_radius = 1.0',
+    ),
   ],
   ids=['grid_proposal', 'ipe'],
 )
@@ -826,6 +841,17 @@ def test_unbounded_gin_trains_a_step_to_a_far_bound(
   if model.encoding == 'grid':
     assert 'proposal' in state.params
     assert gin.query_parameter('Grid.box_half_size') == 2.0
+    # The foreground ball is the training cameras', found, bound and
+    # recorded by the sizing.
+    centre, radius = grid_sizing.foreground_from_cameras(
+      dataset.camtoworlds, config.near
+    )
+    np.testing.assert_allclose(model.foreground_center, centre)
+    assert model.foreground_radius == pytest.approx(radius)
+    recorded = utils.load_json(
+      os.path.join(config.train_dir, cli.GRID_SIZING_FILE)
+    )
+    assert recorded['foreground_radius'] == pytest.approx(radius)
   rays = jax.tree.map(lambda x: x.reshape(-1, x.shape[-1])[:16], dataset.rays)
   grads = jax.grad(
     lambda p: train_utils._batch_loss(

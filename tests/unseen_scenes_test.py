@@ -231,15 +231,9 @@ def test_an_unbounded_scene_brings_its_own_near_and_far(unseen, tmp_path):
   walk.mkdir()
   info = {'layout': 'blender', 'bounded': False, 'near': 1.2, 'far': 33.0}
   (walk / 'scene_info.json').write_text(json.dumps(info))
-  # Two training cameras at heights 1 and 2: the foreground ball is centred
-  # on their mean.
-  poses = [np.eye(4), np.eye(4)]
-  poses[0][:3, 3], poses[1][:3, 3] = (1, 0, 1), (-1, 0.5, 2)
-  frames = [{'transform_matrix': p.tolist()} for p in poses]
-  (walk / 'transforms_train.json').write_text(json.dumps({'frames': frames}))
+  # Its own near and far; the foreground ball is the training cameras'
+  # (unbounded.gin), found by train.py.
   assert common.scene_bindings(str(walk)) == (
     'Config.near = 1.2',
     'Config.far = 33.0',
-    'Model.foreground_center = (0, 0.25, 1.5)',
-    f'Model.foreground_radius = {common.UNBOUNDED_FOREGROUND_RADIUS}',
   )
