@@ -7,7 +7,7 @@ import pytest
 
 from nerfocus_jax import configs
 
-# README.md, 'Layout', in order: a module may import only earlier entries.
+# docs/layout.md, in order: a module may import only earlier entries.
 MODULE_ORDER = (
   'math',
   'utils',
