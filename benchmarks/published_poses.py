@@ -44,6 +44,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common  # noqa: E402
 import recovered_poses  # noqa: E402
 
+from nerfocus_jax import capture_frame  # noqa: E402
 from nerfocus_jax import pose_align  # noqa: E402
 from nerfocus_jax import utils  # noqa: E402
 from nerfocus_jax.datasets import base  # noqa: E402
@@ -78,8 +79,7 @@ def recovered_model(model_dir: str) -> tuple[dict, dict, dict]:
   rec = pycolmap.Reconstruction(model_dir)
   poses = {}
   for image in rec.images.values():
-    pose = image.cam_from_world
-    pose = (pose() if callable(pose) else pose).matrix()
+    pose = colmap._pose_of(image).matrix()
     poses[image.name] = colmap.cam_from_world_to_c2w(pose[:, :3], pose[:, 3])
   cameras = list(rec.cameras.values())
   if len(cameras) != 1:
@@ -103,20 +103,14 @@ def principal_point_turn(
   A principal point offset_px = (dx, dy) pixels (image x right, y down)
   from another, at focal length focal_px, puts the optical axis along
   (dx, dy, f) in OpenCV camera axes: (dx, -dy, -f) in NeRF camera axes
-  (x right, y up, looking down -z). The rotation that takes -z to it
-  (Rodrigues), applied on the right of a NeRF c2w rotation, turns a camera
-  of the first principal point into one of the second with the same rays.
+  (x right, y up, looking down -z). The smallest rotation that takes -z to
+  it, applied on the right of a NeRF c2w rotation, turns a camera of the
+  first principal point into one of the second with the same rays.
   """
   axis = np.array([offset_px[0], -offset_px[1], -focal_px], np.float64)
-  axis /= np.linalg.norm(axis)
-  minus_z = np.array([0.0, 0.0, -1.0])
-  cross = np.cross(minus_z, axis)
-  sin, cos = np.linalg.norm(cross), float(minus_z @ axis)
-  if sin < 1e-15:
-    return np.eye(3)
-  k = cross / sin
-  skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-  return np.eye(3) + sin * skew + (1 - cos) * skew @ skew
+  # The smallest turn taking -z to the axis is the one taking +z to -axis:
+  # the inverse of the one taking -axis to +z.
+  return capture_frame.up_rotation(-axis).T
 
 
 def compare(recovered: dict, published: dict, turn=None) -> dict:

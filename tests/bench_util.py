@@ -1,8 +1,10 @@
-"""Imports a benchmark script as a module, for tests of its helpers."""
+"""Helpers for tests of the benchmark scripts: import one, make rotations."""
 
 import importlib.util
 import os
 import sys
+
+import numpy as np
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCHMARKS = os.path.join(REPO, 'benchmarks')
@@ -18,3 +20,13 @@ def load_benchmark(name):
   module = importlib.util.module_from_spec(spec)
   spec.loader.exec_module(module)
   return module
+
+
+def rotation(axis, degrees):
+  """[3, 3] the rotation by degrees about axis (Rodrigues)."""
+  axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+  k = np.array(
+    [[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]]
+  )
+  theta = np.radians(degrees)
+  return np.eye(3) + np.sin(theta) * k + (1 - np.cos(theta)) * k @ k

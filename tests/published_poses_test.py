@@ -3,6 +3,7 @@
 import json
 
 from bench_util import load_benchmark
+from bench_util import rotation
 import numpy as np
 import pytest
 
@@ -12,15 +13,6 @@ from nerfocus_jax import pose_align
 @pytest.fixture(scope='module')
 def bench():
   return load_benchmark('published_poses')
-
-
-def _rotation(axis, degrees):
-  axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
-  k = np.array(
-    [[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]]
-  )
-  theta = np.radians(degrees)
-  return np.eye(3) + np.sin(theta) * k + (1 - np.cos(theta)) * k @ k
 
 
 def test_principal_point_turn_moves_the_axis_to_the_offset_pixel(bench):
@@ -47,14 +39,14 @@ def test_compare_removes_a_principal_point_turn(bench):
   published = {}
   for i in range(8):
     c2w = np.zeros((3, 4))
-    c2w[:, :3] = _rotation(rng.normal(size=3), rng.uniform(0, 40))
+    c2w[:, :3] = rotation(rng.normal(size=3), rng.uniform(0, 40))
     c2w[:, 3] = rng.normal(size=3)
     published[f'{i:04d}.jpg'] = c2w
   # The recovered world is a similarity of the published one, and its
   # cameras have the principal point 12 px away: each turned by the
   # inverse of that offset's turn.
   turn = bench.principal_point_turn((12.0, 5.0), 900.0)
-  world = pose_align.Similarity(0.5, _rotation([1, 0, 2], 70), np.ones(3))
+  world = pose_align.Similarity(0.5, rotation([1, 0, 2], 70), np.ones(3))
   recovered = {}
   for name, c2w in published.items():
     moved = world.apply_poses(c2w[None])[0]

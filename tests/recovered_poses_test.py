@@ -3,6 +3,7 @@
 import os
 
 from bench_util import load_benchmark
+from bench_util import rotation
 import gin
 import numpy as np
 from PIL import Image
@@ -18,26 +19,17 @@ def bench():
   return load_benchmark('recovered_poses')
 
 
-def _rotation(axis, degrees):
-  axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
-  k = np.array(
-    [[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]]
-  )
-  theta = np.radians(degrees)
-  return np.eye(3) + np.sin(theta) * k + (1 - np.cos(theta)) * k @ k
-
-
 def test_pose_summary_of_a_similarity_and_one_turned_camera(bench):
   rng = np.random.default_rng(0)
   true = np.zeros((6, 3, 4))
   for i in range(6):
-    true[i, :, :3] = _rotation(rng.normal(size=3), rng.uniform(0, 30))
+    true[i, :, :3] = rotation(rng.normal(size=3), rng.uniform(0, 30))
     true[i, :, 3] = rng.normal(size=3)
   # The recovered world: scaled by 4, turned and moved; camera 2 also
   # turned by 3 degrees about its own axis, which moves no centre.
-  world = pose_align.Similarity(4.0, _rotation([1, 2, 3], 50), np.ones(3))
+  world = pose_align.Similarity(4.0, rotation([1, 2, 3], 50), np.ones(3))
   recovered = world.apply_poses(true)
-  recovered[2, :, :3] = recovered[2, :, :3] @ _rotation([0, 0, 1], 3.0)
+  recovered[2, :, :3] = recovered[2, :, :3] @ rotation([0, 0, 1], 3.0)
   summary = bench.pose_summary(pose_align.pose_errors(recovered, true))
   np.testing.assert_allclose(summary['rotation_deg_max'], 3.0, atol=1e-6)
   np.testing.assert_allclose(summary['rotation_deg_mean'], 0.5, atol=1e-6)
