@@ -165,6 +165,27 @@ def parse_length_m(text: str, what: str) -> float:
   return metres
 
 
+def axes_normal_equations(
+  origins: np.ndarray, axes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+  """The least-squares system of the point nearest every optical axis.
+
+  sum_i (I - a_i a_i^T) x = sum_i (I - a_i a_i^T) o_i, a_i the unit axes.
+
+  Args:
+    origins: [N, 3] camera positions.
+    axes: [N, 3] optical axes (any length).
+
+  Returns:
+    lhs [3, 3] and rhs [3], float64.
+  """
+  origins = np.asarray(origins, np.float64).reshape(-1, 3)
+  axes = np.asarray(axes, np.float64).reshape(-1, 3)
+  axes = axes / np.linalg.norm(axes, axis=-1, keepdims=True)
+  proj = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
+  return proj.sum(0), np.einsum('nij,nj->i', proj, origins)
+
+
 def axes_centre(c2ws: np.ndarray) -> Optional[np.ndarray]:
   """The point nearest to every camera's optical axis (least squares).
 
@@ -174,12 +195,7 @@ def axes_centre(c2ws: np.ndarray) -> Optional[np.ndarray]:
   Returns:
     [3] the point, or None where the axes are (nearly) parallel.
   """
-  origins = c2ws[:, :3, 3].astype(np.float64)
-  axes = -c2ws[:, :3, 2].astype(np.float64)
-  axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
-  # sum_i (I - a_i a_i^T) c = sum_i (I - a_i a_i^T) o_i.
-  proj = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
-  lhs, rhs = proj.sum(0), (proj @ origins[:, :, None]).sum(0)[:, 0]
+  lhs, rhs = axes_normal_equations(c2ws[:, :3, 3], -c2ws[:, :3, 2])
   eig = np.linalg.eigvalsh(lhs)
   # Near-parallel axes leave the system (nearly) singular along them.
   if eig[0] < 1e-2 * eig[-1]:

@@ -85,15 +85,9 @@ def axes_meeting_point(
   Returns:
     [3] float64 point.
   """
-  centers = np.asarray(camera_centers, np.float64).reshape(-1, 3)
-  axes = np.asarray(camera_axes, np.float64).reshape(-1, 3)
-  axes = axes / np.linalg.norm(axes, axis=-1, keepdims=True)
-  # sum_i (I - a a^T)(x - c_i) = 0; the small ridge keeps parallel axes (a
-  # single view) solvable.
-  proj = np.eye(3) - axes[:, :, None] * axes[:, None, :]
-  lhs = proj.sum(0) + 1e-6 * np.eye(3)
-  rhs = np.einsum('nij,nj->i', proj, centers)
-  return np.linalg.solve(lhs, rhs)
+  lhs, rhs = capture_frame.axes_normal_equations(camera_centers, camera_axes)
+  # The small ridge keeps parallel axes (a single view) solvable.
+  return np.linalg.solve(lhs + 1e-6 * np.eye(3), rhs)
 
 
 def metric_box(
