@@ -130,6 +130,8 @@ CONFIGS = {
   # The default not told the background colour: for photos whose backdrop
   # is in the image (tools/flatten_alpha.py).
   'default_no_bkgd': DEFAULT.plus(bindings=('Config.white_bkgd = False',)),
+  # ... with the backdrop's colour learned (gin_configs/backdrop.gin).
+  'default_learned_bkgd': DEFAULT.plus(_gin('backdrop.gin')),
   # Unbounded scenes: mip-NeRF 360's contraction, samples in disparity and
   # the proposal grid (gin_configs/unbounded.gin).
   'unbounded': DEFAULT.plus(_gin('unbounded.gin')),

@@ -42,8 +42,9 @@ noise (10-18 % on a shared 2-core machine): --steps_as=CONFIG gives every
 config CONFIG's steps instead (e.g. P-training on against off, whose train
 steps cost 1.01x wall-clock and 0.97x CPU time in alternating rounds,
 benchmarks/grid_speed.py --interleave), so the comparison is at equal
-steps and equal time. --steps_frac trains a fraction of those steps (a
-no-P-training partner at P-training's share of sharp steps, say).
+steps and equal time. --steps_frac trains a multiple of those steps (a
+no-P-training partner at P-training's share of sharp steps, say, or a
+faster config at the steps its measured step-time ratio buys).
 
 Finished runs (and calibrations) in --work_dir are reused; a missing scene
 is named and skipped; --reuse_only trains nothing (it rescores and reports
@@ -506,15 +507,17 @@ def main():
     type=float,
     default=1.0,
     help=(
-      'Train this fraction of the calibrated steps: with --steps_as, a '
+      'Train this multiple of the calibrated steps: with --steps_as, a '
       "no-P-training partner given only P-training's sharp steps (0.7 for "
       "demo.gin's kernel probabilities) splits P-training's price at A = 0 "
-      'into the sharp steps it gives up and the rest.'
+      'into the sharp steps it gives up and the rest; above 1, a faster '
+      "config gets the steps that the other's time buys it, by a step-time "
+      'ratio measured side by side (benchmarks/speed_against.py).'
     ),
   )
   args = parser.parse_args()
-  if not 0 < args.steps_frac <= 1:
-    parser.error(f'--steps_frac must be in (0, 1], got {args.steps_frac}')
+  if not args.steps_frac > 0:
+    parser.error(f'--steps_frac must be > 0, got {args.steps_frac}')
   os.chdir(common.REPO)  # gin includes are relative to the repository.
   config_files = common.parse_configs(args.configs)
   if args.steps_as and args.steps_as not in {**common.CONFIGS, **config_files}:

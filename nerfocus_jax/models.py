@@ -13,6 +13,7 @@ from flax import linen as nn
 import gin
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from nerfocus_jax import cones
 from nerfocus_jax import contraction
@@ -26,6 +27,7 @@ from nerfocus_jax import utils
 ENCODINGS = ('ipe', 'pe', 'grid')
 # What the coarse levels, which only place the fine samples, query.
 COARSE_FIELDS = ('mlp', 'proposal_grid')
+BACKGROUNDS = ('declared', 'learned')
 
 
 def random_split(rng: Optional[jax.Array]):
@@ -444,6 +446,11 @@ class Model(nn.Module):
       ball. None: the ball that holds the training cameras
       (grid_sizing.foreground_from_cameras), which train.py's scene-sized
       grid finds and binds (centre too) and records in the run directory.
+    background: what the rays' remaining transmittance shows: 'declared'
+      (white or black, as Config.white_bkgd says) or 'learned' (one RGB
+      colour trained with the field, for photos of an object before a plain
+      backdrop whose colour nobody declared; train_utils starts it at the
+      training images' border colour, border_background_logit).
     white_bkgd: composite onto white (set from Config).
     focal_length: focus breathing focal length (world units) or None (set
       from Config).
@@ -464,6 +471,7 @@ class Model(nn.Module):
   contraction: str = 'none'
   foreground_center: tuple[float, float, float] = (0.0, 0.0, 0.0)
   foreground_radius: Optional[float] = 1.0
+  background: str = 'declared'
   white_bkgd: bool = True
   focal_length: Optional[float] = None
 
@@ -511,10 +519,20 @@ class Model(nn.Module):
         'Model.foreground_radius > 0, got '
         f'{self.foreground_center} and {self.foreground_radius}'
       )
+    if self.background not in BACKGROUNDS:
+      raise ValueError(
+        f'Model.background must be one of {BACKGROUNDS}, got '
+        f'{self.background!r}'
+      )
     if self.contraction not in contraction.CONTRACTIONS:
       raise ValueError(
         f'Model.contraction must be one of {contraction.CONTRACTIONS}, got '
         f'{self.contraction!r}'
+      )
+    self.background_logit = None
+    if self.background == 'learned':
+      self.background_logit = self.param(
+        'background', nn.initializers.zeros, (3,)
       )
     self.mlp = MLP(name='mlp')
     self.grid = Grid(name='grid') if self.encoding == 'grid' else None
@@ -691,6 +709,10 @@ class Model(nn.Module):
     else:
       view_enc = None
 
+    if self.background_logit is None:
+      background = float(self.white_bkgd)
+    else:
+      background = nn.sigmoid(self.background_logit)
     outputs = []
     tdist, weights = None, None
     for level, num_samples in enumerate(self.num_samples):
@@ -712,12 +734,43 @@ class Model(nn.Module):
         density = density * inside
       with jax.named_scope('composite'):
         out = render.volumetric_rendering(
-          rgb, density, tdist, rays.directions, self.white_bkgd
+          rgb, density, tdist, rays.directions, background
         )
       weights = out['weights']
       out['tdist'] = tdist
       outputs.append(out)
     return outputs
+
+
+def border_background_logit(
+  images: np.ndarray, margin: float = 0.02
+) -> np.ndarray:
+  """A learned background's starting logit: the images' border colour.
+
+  Started grey, a learned background loses the race to the field, which
+  paints a plain backdrop as a haze within its first steps and leaves the
+  background no transmittance to learn from. The per-channel median of
+  every image's outermost rows and columns is the backdrop where the object
+  sits inside the frame.
+
+  Args:
+    images: [N, H, W, 3] training images in [0, 1].
+    margin: the colour is clipped to [margin, 1 - margin] (a finite logit).
+
+  Returns:
+    [3] float32 logits (models.Model's 'background' parameter).
+  """
+  images = np.asarray(images)
+  border = np.concatenate(
+    [
+      images[:, 0].reshape(-1, 3),
+      images[:, -1].reshape(-1, 3),
+      images[:, :, 0].reshape(-1, 3),
+      images[:, :, -1].reshape(-1, 3),
+    ]
+  )
+  colour = np.clip(np.median(border, axis=0), margin, 1 - margin)
+  return np.log(colour / (1 - colour)).astype(np.float32)
 
 
 def construct_model(

@@ -210,7 +210,7 @@ def volumetric_rendering(
   density: jax.Array,
   tdist: jax.Array,
   dirs: jax.Array,
-  white_bkgd: bool,
+  background: jax.Array | float,
 ) -> dict[str, jax.Array]:
   """Composites colours along rays (NeRF Eq. 3, mip-NeRF's discretisation).
 
@@ -219,7 +219,8 @@ def volumetric_rendering(
     density: [..., n] densities.
     tdist: [..., n + 1] interval endpoints (t is depth along the axis).
     dirs: [..., 3] ray directions.
-    white_bkgd: composite the remaining transmittance onto white.
+    background: the colour the remaining transmittance is composited onto,
+      a scalar (1 white, 0 black) or [3] or [..., 3].
 
   Returns:
     A dict with 'rgb' [..., 3], 'depth' [...] (expected t, so z-depth for
@@ -229,8 +230,7 @@ def volumetric_rendering(
   weights, _ = compute_alpha_weights(density, tdist, dirs)
   acc = jnp.sum(weights, axis=-1)
   comp_rgb = jnp.sum(weights[..., None] * rgb, axis=-2)
-  if white_bkgd:
-    comp_rgb = comp_rgb + (1 - acc[..., None])
+  comp_rgb = comp_rgb + (1 - acc[..., None]) * background
   t_mids = 0.5 * (tdist[..., :-1] + tdist[..., 1:])
   # Normalise by the opacity, guarded so empty rays give the far bound.
   depth = jnp.sum(weights * t_mids, axis=-1) / jnp.maximum(acc, _EPS)

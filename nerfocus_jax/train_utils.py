@@ -7,7 +7,9 @@ from typing import Optional
 
 from flax.training import train_state
 import jax
+from jax.experimental import multihost_utils
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from nerfocus_jax import batching
@@ -109,6 +111,12 @@ def create_train_state(
   """
   model, variables = models.construct_model(rng, dataset.rays, config)
   params = variables['params']
+  if model.background == 'learned':
+    logit = models.border_background_logit(dataset.images)
+    if jax.process_count() > 1:
+      # Each process holds its own images: all start from process 0's.
+      logit = np.asarray(multihost_utils.broadcast_one_to_all(logit))
+    params = {**params, 'background': jnp.asarray(logit)}
   if config.learn_focus:
     if num_focus_images < 1:
       raise ValueError('Config.learn_focus needs num_focus_images >= 1')

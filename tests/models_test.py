@@ -879,3 +879,72 @@ def test_unbounded_gin_trains_a_step_to_a_far_bound(
     for a, b in zip(before, jax.tree.leaves(state.params), strict=True)
   ]
   assert max(moved) > 0
+
+
+BACKDROP_GIN = os.path.join(configs.REPO_DIR, 'gin_configs', 'backdrop.gin')
+
+
+def test_a_learned_background_is_composited_and_trained(tiny_scene, tmp_path):
+  """backdrop.gin: the rays' remaining transmittance shows one trained RGB
+  colour (the images' border colour at first); the render is the
+  black-background render plus (1 - acc) times it, and a step towards white
+  targets raises it."""
+  configs.parse_gin(
+    [DEBUG_GIN, BACKDROP_GIN],
+    ['Model.num_samples = (8, 8)'],
+    data_dir=tiny_scene,
+    train_dir=str(tmp_path / 'run'),
+  )
+  config = configs.load_config()
+  assert not config.white_bkgd
+  dataset = datasets.load_dataset('train', config)
+  model, state, lr_fn = train_utils.create_train_state(
+    jax.random.PRNGKey(0), dataset, config
+  )
+  assert model.background == 'learned'
+  start = models.border_background_logit(dataset.images)
+  np.testing.assert_array_equal(state.params['background'], start)
+  rays = jax.tree.map(lambda x: x.reshape(-1, x.shape[-1])[:16], dataset.rays)
+  learned = model.apply({'params': state.params}, None, rays, jnp.ones((1, 1)))
+  black_model = model.clone(background='declared', white_bkgd=False)
+  black_params = {k: v for k, v in state.params.items() if k != 'background'}
+  black = black_model.apply(
+    {'params': black_params}, None, rays, jnp.ones((1, 1))
+  )
+  for a, b in zip(learned, black, strict=True):
+    expected = b['rgb'] + jax.nn.sigmoid(start) * (1 - b['acc'][..., None])
+    np.testing.assert_allclose(a['rgb'], expected, atol=1e-6)
+    assert np.all(1 - np.asarray(b['acc']) > 1e-3)  # The test sees it.
+  step = train_utils.create_train_step(model, config, lr_fn)
+  data = batching.make_train_data(dataset, config)
+  data = jax.device_put(data.replace(images=jnp.ones_like(data.images)))
+  indices = np.arange(config.batch_size, dtype=np.int32)
+  state, stats, _ = step(jax.random.PRNGKey(1), state, data, indices)
+  assert int(stats['finite']) == 1
+  assert np.all(np.asarray(state.params['background']) > start)
+
+
+def test_an_unknown_background_raises(model_and_rays):
+  model, params, rays = model_and_rays
+  with pytest.raises(ValueError, match='Model.background must be one of'):
+    model.clone(background='grey').init(
+      jax.random.PRNGKey(0), None, rays, jnp.ones((1, 1))
+    )
+
+
+def test_border_background_logit_is_the_border_s_median_colour():
+  """The border's colour wins over an object in the middle and a few odd
+  border pixels; a pure white or black border gives a finite logit."""
+  images = np.full((3, 12, 16, 3), [0.2, 0.6, 0.9], np.float32)
+  images[:, 3:9, 4:12] = [1.0, 0.0, 0.0]  # The object.
+  images[:, 0, :2] = 0.0  # A few dark pixels on the border.
+  logit = models.border_background_logit(images)
+  np.testing.assert_allclose(
+    1 / (1 + np.exp(-logit)), [0.2, 0.6, 0.9], atol=1e-6
+  )
+  for value in (0.0, 1.0):
+    logit = models.border_background_logit(np.full((1, 4, 4, 3), value))
+    assert np.all(np.isfinite(logit)) and logit.dtype == np.float32
+    np.testing.assert_allclose(
+      1 / (1 + np.exp(-logit)), abs(value - 0.02), atol=1e-6
+    )

@@ -221,7 +221,7 @@ def test_volume_rendering_matches_quadrature():
     jnp.array(sigma(np.asarray(mids)), jnp.float32),
     tdist,
     jnp.array([[0.0, 0.0, -1.0]]),
-    white_bkgd=False,
+    background=0.0,
   )
   np.testing.assert_allclose(out['rgb'][0], ref_rgb, atol=2e-4)
   np.testing.assert_allclose(out['acc'][0], ref_acc, atol=2e-4)
@@ -230,7 +230,7 @@ def test_volume_rendering_matches_quadrature():
     jnp.array(sigma(np.asarray(mids)), jnp.float32),
     tdist,
     jnp.array([[0.0, 0.0, -1.0]]),
-    white_bkgd=True,
+    background=1.0,
   )
   np.testing.assert_allclose(
     white['rgb'][0], ref_rgb + (1 - ref_acc), atol=2e-4
@@ -242,7 +242,7 @@ def test_alpha_weights_delta():
   density = jnp.array([[0.0, 0.0, 1e10, 0.0, 5.0]])
   tdist = jnp.linspace(1.0, 6.0, 6)[None]
   out = render.volumetric_rendering(
-    jnp.ones((1, 5, 3)), density, tdist, jnp.array([[0, 0, -1.0]]), True
+    jnp.ones((1, 5, 3)), density, tdist, jnp.array([[0, 0, -1.0]]), 1.0
   )
   np.testing.assert_allclose(out['weights'][0], [0, 0, 1, 0, 0], atol=1e-6)
   np.testing.assert_allclose(out['depth'][0], 3.5, atol=1e-5)
@@ -255,7 +255,7 @@ def test_empty_ray_depth_is_far():
     jnp.zeros((1, 4)),
     jnp.linspace(2.0, 6.0, 5)[None],
     jnp.array([[0, 0, -1.0]]),
-    True,
+    1.0,
   )
   np.testing.assert_allclose(out['depth'][0], 6.0)
   np.testing.assert_allclose(out['rgb'][0], [1, 1, 1])
@@ -294,3 +294,24 @@ def test_bounding_weights_bound_every_density_between():
   np.testing.assert_array_equal(
     render.bounding_weights(same, same, tdist, dirs), w
   )
+
+
+def test_background_colour_fills_the_remaining_transmittance():
+  """A [3] or per-ray [..., 3] background adds (1 - acc) times itself."""
+  rng = np.random.default_rng(0)
+  rgb = jnp.asarray(rng.uniform(size=(4, 6, 3)), jnp.float32)
+  density = jnp.asarray(rng.uniform(0, 0.5, size=(4, 6)), jnp.float32)
+  tdist = jnp.broadcast_to(jnp.linspace(2.0, 6.0, 7), (4, 7))
+  dirs = jnp.broadcast_to(jnp.array([0.0, 0.0, -1.0]), (4, 3))
+  black = render.volumetric_rendering(rgb, density, tdist, dirs, 0.0)
+  for background in (
+    jnp.array([0.2, 0.5, 0.9]),
+    jnp.asarray(rng.uniform(size=(4, 3))),
+  ):
+    out = render.volumetric_rendering(rgb, density, tdist, dirs, background)
+    np.testing.assert_allclose(
+      out['rgb'],
+      black['rgb'] + (1 - black['acc'][:, None]) * background,
+      atol=1e-6,
+    )
+    np.testing.assert_array_equal(out['acc'], black['acc'])
