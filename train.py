@@ -183,6 +183,12 @@ def _build_model(config, dataset, init_rng, is_main):
   configs.load_config(save_dir=config.train_dir if is_main else None)
   model_params, _ = learned_focus.split_params(state.params)
   num_params = models.num_params(exposure.split_params(model_params)[0])
+  if model.background == 'learned':
+    print(
+      "learned background (Model.background), started at the photos' "
+      f'border colour: {_background_colour(state.params)}',
+      file=sys.stderr,
+    )
   if num_exposure:
     print(
       f'per-image colour corrections of {num_exposure} training images '
@@ -190,6 +196,12 @@ def _build_model(config, dataset, init_rng, is_main):
       file=sys.stderr,
     )
   return model, state, lr_fn, num_focus, num_params
+
+
+def _background_colour(params) -> str:
+  """A learned background's RGB colour, as '(r, g, b)'."""
+  rgb = np.asarray(jax.nn.sigmoid(params['background']))
+  return '(' + ', '.join(f'{c:.3f}' for c in rgb) + ')'
 
 
 def _restore_or_init(config, mgr, state, is_main):
@@ -441,6 +453,11 @@ def main(argv):
     _write_learned_focus(run.state.params, dataset, config)
   if is_main and config.per_image_exposure:
     _write_exposure(run.state.params, dataset, config)
+  if is_main and model.background == 'learned':
+    print(
+      f'learned background: {_background_colour(run.state.params)}',
+      file=sys.stderr,
+    )
   if step == start_step and start_step >= last_step:
     print(f'already trained to step {start_step}', file=sys.stderr)
   mgr.close()

@@ -3,6 +3,8 @@
 import dataclasses
 import json
 import os
+import subprocess
+import sys
 import types
 
 from flax import linen as nn
@@ -948,3 +950,40 @@ def test_border_background_logit_is_the_border_s_median_colour():
     np.testing.assert_allclose(
       1 / (1 + np.exp(-logit)), abs(value - 0.02), atol=1e-6
     )
+
+
+def test_train_reports_the_learned_background_and_eval_restores_it(
+  tiny_scene, tmp_path
+):
+  """train.py with backdrop.gin prints the starting and the trained colour;
+  the trained model loads with its background."""
+  train_dir = str(tmp_path / 'run')
+  proc = subprocess.run(
+    [
+      sys.executable,
+      os.path.join(configs.REPO_DIR, 'train.py'),
+      f'--gin_configs={DEBUG_GIN}',
+      f'--gin_configs={BACKDROP_GIN}',
+      f'--data_dir={tiny_scene}',
+      f'--train_dir={train_dir}',
+      '--gin_bindings=Config.max_steps = 3',
+    ],
+    capture_output=True,
+    text=True,
+    env=dict(os.environ, JAX_PLATFORMS='cpu'),
+    timeout=600,
+    check=False,
+  )
+  assert proc.returncode == 0, proc.stderr
+  assert "started at the photos' border colour: (" in proc.stderr
+  final = [
+    line for line in proc.stderr.splitlines() if 'learned background: (' in line
+  ]
+  assert len(final) == 1
+  configs.parse_gin([DEBUG_GIN, BACKDROP_GIN], [], tiny_scene, train_dir)
+  config = configs.load_config()
+  test = datasets.load_dataset('test', config)
+  model, params, step = cli.load_trained_model(config, test)
+  assert step == 3 and model.background == 'learned'
+  rgb = 1 / (1 + np.exp(-np.asarray(params['background'])))
+  assert final[0].endswith('(' + ', '.join(f'{c:.3f}' for c in rgb) + ')')
