@@ -3,7 +3,6 @@
 import json
 import os
 import shutil
-import subprocess
 import sys
 
 import imageio.v3 as iio
@@ -12,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+import scene_fixtures
 
 from nerfocus_jax import batching
 from nerfocus_jax import checkpoints
@@ -168,22 +168,13 @@ def test_resume_across_the_setting_is_refused(tmp_path):
 
 def test_train_writes_corrections_and_eval_drops_them(tiny_scene, tmp_path):
   train_dir = str(tmp_path / 'run')
-  env = dict(os.environ, JAX_PLATFORMS='cpu')
-  proc = subprocess.run(
-    [
-      sys.executable,
-      os.path.join(configs.REPO_DIR, 'train.py'),
-      f'--gin_configs={DEBUG_GIN}',
-      f'--data_dir={tiny_scene}',
-      f'--train_dir={train_dir}',
-      '--gin_bindings=Config.max_steps = 5',
-      f'--gin_bindings={ON}',
-    ],
-    capture_output=True,
-    text=True,
-    env=env,
-    timeout=600,
-    check=False,
+  proc = scene_fixtures.run_cli(
+    'train.py',
+    f'--gin_configs={DEBUG_GIN}',
+    f'--data_dir={tiny_scene}',
+    f'--train_dir={train_dir}',
+    '--gin_bindings=Config.max_steps = 5',
+    f'--gin_bindings={ON}',
   )
   assert proc.returncode == 0, proc.stderr
   assert 'colour corrections of 12 training images (144' in proc.stderr
@@ -200,22 +191,14 @@ def test_train_writes_corrections_and_eval_drops_them(tiny_scene, tmp_path):
   with pytest.raises(checkpoints.CheckpointError, match='per_image_exposure'):
     cli.load_trained_model(configs.load_config(), test)
   # eval.py scores the uncorrected field, and after a colour fit if asked.
-  proc = subprocess.run(
-    [
-      sys.executable,
-      os.path.join(configs.REPO_DIR, 'eval.py'),
-      f'--gin_configs={DEBUG_GIN}',
-      f'--data_dir={tiny_scene}',
-      f'--train_dir={train_dir}',
-      f'--gin_bindings={ON}',
-      '--nolpips',
-      '--colour_fit',
-    ],
-    capture_output=True,
-    text=True,
-    env=env,
-    timeout=600,
-    check=False,
+  proc = scene_fixtures.run_cli(
+    'eval.py',
+    f'--gin_configs={DEBUG_GIN}',
+    f'--data_dir={tiny_scene}',
+    f'--train_dir={train_dir}',
+    f'--gin_bindings={ON}',
+    '--nolpips',
+    '--colour_fit',
   )
   assert proc.returncode == 0, proc.stderr
   metrics = utils.load_json(os.path.join(train_dir, 'eval', 'metrics.json'))

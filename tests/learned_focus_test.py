@@ -6,14 +6,13 @@ The sharded train step's focus updates are tested in parallel_test.py.
 import json
 import os
 import shutil
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+import scene_fixtures
 
 from nerfocus_jax import cli
 from nerfocus_jax import configs
@@ -149,22 +148,13 @@ def test_focus_is_recovered_in_a_fixed_scene(tiny_scene, tmp_path):
 def test_train_and_eval_with_learned_focus(tiny_scene, tmp_path):
   scene = _scene(tiny_scene, tmp_path)
   train_dir = str(tmp_path / 'run')
-  env = dict(os.environ, JAX_PLATFORMS='cpu')
-  proc = subprocess.run(
-    [
-      sys.executable,
-      os.path.join(configs.REPO_DIR, 'train.py'),
-      f'--gin_configs={DEBUG_GIN}',
-      f'--data_dir={scene}',
-      f'--train_dir={train_dir}',
-      '--gin_bindings=Config.max_steps = 5',
-      '--gin_bindings=Config.learn_focus = True',
-    ],
-    capture_output=True,
-    text=True,
-    env=env,
-    timeout=600,
-    check=False,
+  proc = scene_fixtures.run_cli(
+    'train.py',
+    f'--gin_configs={DEBUG_GIN}',
+    f'--data_dir={scene}',
+    f'--train_dir={train_dir}',
+    '--gin_bindings=Config.max_steps = 5',
+    '--gin_bindings=Config.learn_focus = True',
   )
   assert proc.returncode == 0, proc.stderr
   assert 'learning the focus distances of 12 training images' in proc.stderr

@@ -3,8 +3,6 @@
 import dataclasses
 import json
 import os
-import subprocess
-import sys
 import types
 
 from flax import linen as nn
@@ -13,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scene_fixtures
 
 from nerfocus_jax import batching
 from nerfocus_jax import checkpoints
@@ -958,21 +957,13 @@ def test_train_reports_the_learned_background_and_eval_restores_it(
   """train.py with backdrop.gin prints the starting and the trained colour;
   the trained model loads with its background."""
   train_dir = str(tmp_path / 'run')
-  proc = subprocess.run(
-    [
-      sys.executable,
-      os.path.join(configs.REPO_DIR, 'train.py'),
-      f'--gin_configs={DEBUG_GIN}',
-      f'--gin_configs={BACKDROP_GIN}',
-      f'--data_dir={tiny_scene}',
-      f'--train_dir={train_dir}',
-      '--gin_bindings=Config.max_steps = 3',
-    ],
-    capture_output=True,
-    text=True,
-    env=dict(os.environ, JAX_PLATFORMS='cpu'),
-    timeout=600,
-    check=False,
+  proc = scene_fixtures.run_cli(
+    'train.py',
+    f'--gin_configs={DEBUG_GIN}',
+    f'--gin_configs={BACKDROP_GIN}',
+    f'--data_dir={tiny_scene}',
+    f'--train_dir={train_dir}',
+    '--gin_bindings=Config.max_steps = 3',
   )
   assert proc.returncode == 0, proc.stderr
   assert "started at the photos' border colour: (" in proc.stderr

@@ -2,6 +2,8 @@
 
 import json
 import os
+import subprocess
+import sys
 
 import imageio.v3 as iio
 import numpy as np
@@ -152,3 +154,16 @@ def write_tagged_jpeg(path, stored, orientation):
   tags = img.getexif()
   tags[EXIF_ORIENTATION] = orientation
   img.save(path, 'JPEG', exif=tags, quality=100, subsampling=0)
+
+
+def run_cli(script: str, *flags: str) -> subprocess.CompletedProcess:
+  """Runs one of the repository's CLIs (train.py, eval.py, render.py) in a
+  fresh CPU process with these flags; its stdout and stderr are kept."""
+  return subprocess.run(
+    [sys.executable, os.path.join(configs.REPO_DIR, script), *flags],
+    capture_output=True,
+    text=True,
+    env=dict(os.environ, JAX_PLATFORMS='cpu'),
+    timeout=600,
+    check=False,
+  )
