@@ -121,8 +121,12 @@ CONFIGS = {
     _gin('fields/grid_table17.gin'),
     _gin('fields/grid_wide.gin'),
   ),
-  # The coarse pass a density-only proposal grid (Model.coarse_field).
-  'grid_proposal': DEFAULT.plus(_gin('fields/grid_proposal.gin')),
+  # The coarse pass as a density-only proposal grid (Model.coarse_field)
+  # is the default's since fields/grid.gin took it: results named
+  # 'grid_proposal' were measured with it as an overlay. The default before
+  # that: the coarse pass through the grid and a coarse
+  # MLP, 32 + 32 samples.
+  'grid_coarse_mlp': DEFAULT.plus(_gin('fields/grid_coarse_mlp.gin')),
   # The proposal's density bounded over a wide cone's cross-section.
   'grid_proposal_cone': DEFAULT.plus(
     _gin('fields/grid_proposal.gin'), _gin('fields/grid_proposal_cone.gin')

@@ -2,7 +2,7 @@
 
   python benchmarks/speed_against.py --baseline=/path/to/old/checkout
     [--baseline_configs=default=gin_configs/fields/grid_means.gin]
-    [--configs=default,grid_proposal] [--rounds=3]
+    [--configs=default,grid_coarse_mlp] [--rounds=3]
 
 Two checkouts cannot share one process, so this alternates processes: each
 round runs `benchmarks/grid_speed.py --interleave` in the baseline checkout
@@ -108,7 +108,7 @@ def main():
     default='default=gin_configs/fields/grid_means.gin',
     help="One config in the baseline grid_speed.py's own syntax.",
   )
-  parser.add_argument('--configs', default='default,grid_proposal')
+  parser.add_argument('--configs', default='default,grid_coarse_mlp')
   parser.add_argument(
     '--data_dir', default=os.path.join('data', 'validation', 'object_1')
   )

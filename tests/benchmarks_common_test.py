@@ -109,7 +109,7 @@ def test_a_reorganised_config_keeps_its_fingerprint(common):
   parts = ['base/cpu.gin', 'scenes/object.gin', 'fields/grid.gin']
   assert (
     common.gin_fingerprint(
-      [f'gin_configs/{p}' for p in parts], ['Config.max_steps = 5000']
+      [f'gin_configs/{p}' for p in parts], ['Config.max_steps = 8300']
     )
     == demo
   )
