@@ -975,6 +975,11 @@ SECTIONS = (
     grid_speed_interleaved_section,
   ),
   Section(
+    'Train steps timed side by side: the proposal grid ({stem})',
+    'grid_speed/grid_speed_proposal*.json',
+    grid_speed_interleaved_section,
+  ),
+  Section(
     'Train steps against an older commit ({stem})',
     'speed_against/speed_against*.json',
     speed_against_section,
