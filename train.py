@@ -200,7 +200,7 @@ def _build_model(config, dataset, init_rng, is_main):
 
 def _background_colour(params) -> str:
   """A learned background's RGB colour, as '(r, g, b)'."""
-  rgb = np.asarray(jax.nn.sigmoid(params['background']))
+  rgb = np.asarray(jax.nn.sigmoid(params[models.BACKGROUND_KEY]))
   return '(' + ', '.join(f'{c:.3f}' for c in rgb) + ')'
 
 

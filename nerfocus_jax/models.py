@@ -28,6 +28,8 @@ ENCODINGS = ('ipe', 'pe', 'grid')
 # What the coarse levels, which only place the fine samples, query.
 COARSE_FIELDS = ('mlp', 'proposal_grid')
 BACKGROUNDS = ('declared', 'learned')
+# The parameter of a learned background (Model.background = 'learned').
+BACKGROUND_KEY = 'background'
 
 
 def random_split(rng: Optional[jax.Array]):
@@ -532,7 +534,7 @@ class Model(nn.Module):
     self.background_logit = None
     if self.background == 'learned':
       self.background_logit = self.param(
-        'background', nn.initializers.zeros, (3,)
+        BACKGROUND_KEY, nn.initializers.zeros, (3,)
       )
     self.mlp = MLP(name='mlp')
     self.grid = Grid(name='grid') if self.encoding == 'grid' else None

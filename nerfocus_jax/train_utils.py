@@ -116,7 +116,7 @@ def create_train_state(
     if jax.process_count() > 1:
       # Each process holds its own images: all start from process 0's.
       logit = np.asarray(multihost_utils.broadcast_one_to_all(logit))
-    params = {**params, 'background': jnp.asarray(logit)}
+    params = {**params, models.BACKGROUND_KEY: jnp.asarray(logit)}
   if config.learn_focus:
     if num_focus_images < 1:
       raise ValueError('Config.learn_focus needs num_focus_images >= 1')
