@@ -166,21 +166,46 @@ def test_colmap_gin_loads_the_scene(run):
     assert diff.mean() < 0.01, name
 
 
-def test_sequential_matching_and_per_image_cameras(tmp_path):
+def test_sequential_matching_per_image_cameras_and_known_focal(tmp_path):
   # The renders at their own size: too few features for accurate poses
   # (module docstring), enough to check these options run and load.
   photos, scene = str(tmp_path / 'photos'), str(tmp_path / 'scene')
   shutil.copytree(os.path.join(SCENE, 'images'), photos)
+  focal = 300.0  # not the true 355.6: kept as given, not re-estimated
   options = dataclasses.replace(
-    OPTIONS, matcher='sequential', per_image_cameras=True, factors=(2,)
+    OPTIONS,
+    matcher='sequential',
+    per_image_cameras=True,
+    factors=(2,),
+    focal_px=focal,
   )
+  lines = []
   result = process_photos.process_photos(
-    photos, scene, options, log=lambda _: None
+    photos, scene, options, log=lines.append
   )
   assert len(result.registered) >= 10
+  assert 'focal length 300 px kept' in lines[0]
   ds = datasets.load_dataset('train', _config(scene, 2))
   assert ds.images.shape[1:3] == (96, 128)
   assert len(set(ds.camera_ids)) == ds.size
+  import pycolmap  # noqa: PLC0415 (the colmap extra)
+
+  cameras = pycolmap.Reconstruction(result.model_dir).cameras.values()
+  np.testing.assert_allclose([c.params[0] for c in cameras], focal)
+  for camera in cameras:
+    np.testing.assert_allclose(camera.params[1:], (128, 96))
+
+
+def test_known_camera_params():
+  assert process_photos.known_camera_params(
+    'SIMPLE_PINHOLE', 500, 640, 480
+  ) == ('500, 320, 240')
+  params = process_photos.known_camera_params('OPENCV', 500, 640, 480)
+  assert params == '500, 500, 320, 240, 0, 0, 0, 0'
+  with pytest.raises(SystemExit, match='--focal_px must be > 0'):
+    process_photos.process_photos(
+      'photos', 'scene', dataclasses.replace(OPTIONS, focal_px=0.0)
+    )
 
 
 def test_downscale_is_the_loaders_area_average(tmp_path):
@@ -268,6 +293,10 @@ def test_command_line_flags():
     ['p', 's', '--matcher=sequential', '--factors=2,4', '--per_image_cameras']
   )
   assert args.factors == (2, 4) and args.per_image_cameras
+  assert args.focal_px is None
+  assert process_photos.parse_args(['p', 's', '--focal_px=812.5']).focal_px == (
+    812.5
+  )
   assert process_photos.parse_args(['p', 's', '--factors=']).factors == ()
   with pytest.raises(SystemExit):
     process_photos.parse_args(['p', 's', '--camera_model=FISHEYE'])

@@ -13,12 +13,15 @@ scene/
 ```
   python tools/process_photos.py photos/ scene/ [--camera_model=OPENCV]
       [--per_image_cameras] [--matcher=sequential] [--factors=2,4,8]
+      [--focal_px=F]
 
 Photos are read as stored (COLMAP ignores EXIF orientation; so does the
 loader where the model fits the stored pixels). One camera is shared by all
-photos unless --per_image_cameras. Photos the mapper cannot place are
-named and left out of images/; the run fails with a one-line message when
-there are too few photos, no model or too few photos in it.
+photos unless --per_image_cameras. A known focal length (--focal_px, in
+pixels of the photos) is kept as given instead of estimated: a narrow
+capture leaves focal length and depth ambiguous. Photos the mapper cannot
+place are named and left out of images/; the run fails with a one-line
+message when there are too few photos, no model or too few photos in it.
 """
 
 import argparse
@@ -61,6 +64,7 @@ class Options:
   matcher: str = 'exhaustive'
   factors: tuple[int, ...] = (2, 4, 8)
   sift_peak_threshold: float = SIFT_PEAK_THRESHOLD
+  focal_px: Optional[float] = None
   min_registered_fraction: float = 0.5
   num_threads: int = -1
   seed: int = 0
@@ -182,13 +186,44 @@ def _check_output(
   os.makedirs(scene_dir, exist_ok=True)
 
 
+def known_camera_params(
+  camera_model: str, focal_px: float, width: int, height: int
+) -> str:
+  """COLMAP's parameter string of a camera of known focal length.
+
+  The principal point at the image centre and no distortion, as COLMAP
+  starts a camera; only the focal length is the caller's.
+  """
+  camera = _pycolmap().Camera.create_from_model_name(
+    1, camera_model, float(focal_px), width, height
+  )
+  return camera.params_to_string()
+
+
 def extract_features(
-  database: str, photo_dir: str, names: list[str], options: Options
+  database: str,
+  photo_dir: str,
+  names: list[str],
+  options: Options,
+  size: tuple[int, int],
 ) -> int:
-  """SIFT features of the photos into the database; returns their count."""
+  """SIFT features of the photos into the database; returns their count.
+
+  Args:
+    database: the database to write.
+    photo_dir: the photos' folder.
+    names: the photos to read.
+    options: Options; with focal_px, the camera starts from that focal
+      length instead of COLMAP's guess.
+    size: the photos' (width, height).
+  """
   pycolmap = _pycolmap()
   reader = pycolmap.ImageReaderOptions()
   reader.camera_model = options.camera_model
+  if options.focal_px is not None:
+    reader.camera_params = known_camera_params(
+      options.camera_model, options.focal_px, *size
+    )
   extraction = pycolmap.FeatureExtractionOptions()
   extraction.num_threads = options.num_threads
   extraction.sift.peak_threshold = options.sift_peak_threshold
@@ -253,6 +288,10 @@ def reconstruct(
   pipeline.random_seed = options.seed
   pipeline.mapper.random_seed = options.seed
   pipeline.triangulation.random_seed = options.seed
+  # A known focal length stays as given; distortion is still refined.
+  refine_focal = options.focal_px is None
+  pipeline.ba_refine_focal_length = refine_focal
+  pipeline.mapper.abs_pose_refine_focal_length = refine_focal
   models = list(
     pycolmap.incremental_mapping(
       database, photo_dir, work_dir, options=pipeline
@@ -372,18 +411,24 @@ def process_photos(
     raise SystemExit(f'--matcher must be one of {MATCHERS}')
   if any(f < 2 for f in options.factors):
     raise SystemExit(f'--factors must be integers >= 2, got {options.factors}')
+  if options.focal_px is not None and not options.focal_px > 0:
+    raise SystemExit(f'--focal_px must be > 0 pixels, got {options.focal_px}')
   names = find_photos(photo_dir)
   width, height = check_one_size(photo_dir, names)
   _pycolmap()
   _check_output(photo_dir, scene_dir, options.factors, options.overwrite)
   database = os.path.join(scene_dir, DATABASE)
   cameras = 'one per photo' if options.per_image_cameras else 'one shared'
+  if options.focal_px is not None:
+    cameras += f', focal length {options.focal_px:g} px kept'
   log(
     f'features: {len(names)} photos of {width}x{height}, '
     f'{options.camera_model} camera ({cameras}) ...'
   )
   start = time.perf_counter()
-  num_features = extract_features(database, photo_dir, names, options)
+  num_features = extract_features(
+    database, photo_dir, names, options, (width, height)
+  )
   log(
     f'features: {num_features / len(names):.0f} SIFT features per photo '
     f'in {time.perf_counter() - start:.1f} s'
@@ -492,6 +537,15 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     'more features in dark or small photos',
   )
   parser.add_argument(
+    '--focal_px',
+    type=float,
+    default=None,
+    help='a known focal length, in pixels of the photos as stored (from a '
+    'calibration, or EXIF focal mm x width px / sensor width mm): bundle '
+    'adjustment keeps it instead of estimating it, which a narrow capture '
+    'cannot do well (default: estimated)',
+  )
+  parser.add_argument(
     '--min_registered_fraction',
     type=float,
     default=defaults.min_registered_fraction,
@@ -524,6 +578,7 @@ def main(argv: Optional[Sequence[str]] = None):
     matcher=args.matcher,
     factors=args.factors,
     sift_peak_threshold=args.sift_peak_threshold,
+    focal_px=args.focal_px,
     min_registered_fraction=args.min_registered_fraction,
     num_threads=args.num_threads,
     seed=args.seed,
