@@ -1,7 +1,8 @@
 """tools/process_photos.py on real photos against the poses published with them.
 
   python benchmarks/published_poses.py --photos=DIR --transforms=FILE
-    [--camera_model=OPENCV] [--scene=DIR]
+    [--camera_model=OPENCV] [--upsample=1] [--sift_peak_threshold=T]
+    [--known_focal] [--scene=DIR]
     [--work_dir=/tmp/nerfocus_published_poses] [--name=published_poses]
 
 Real photos have no true poses. The nearest reference is a capture
@@ -11,7 +12,15 @@ instant-ngp's fox (data/nerf/fox in NVlabs/instant-ngp: 50 phone photos of
 colmap2nerf.py). The photos go through tools/process_photos.py as a user's
 would (one shared camera, exhaustive matching, one thread, seed 0) and the
 recovered model is compared with the published poses of the same photos
-(by file name).
+(by file name without extension).
+
+A rendered object scene is read the same way: --photos=SCENE/train and
+--transforms=SCENE/transforms_train.json (the Blender layout: extensionless
+file_paths, the focal length from camera_angle_x), where the poses are
+true, not another SfM run's. Renders too small for SIFT are upsampled
+first (--upsample, as benchmarks/recovered_poses.py does for forward-facing
+scenes); --known_focal gives the tool the true focal length (its
+--focal_px), as a user with a calibrated lens would.
 
 Reported:
 * registered / total photos, 3D points, mean reprojection error, seconds;
@@ -33,11 +42,13 @@ Writes benchmarks/results/published_poses/NAME.json.
 """
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
 
 import numpy as np
+from PIL import Image
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -54,16 +65,35 @@ BENCHMARK = 'published_poses'
 INTRINSICS = ('fl_x', 'fl_y', 'cx', 'cy', 'k1', 'k2', 'p1', 'p2')
 
 
-def published_poses(transforms_path: str) -> tuple[dict, dict]:
-  """({photo name: [3, 4] c2w}, {intrinsic: value}) of a transforms.json."""
+def _stem(path: str) -> str:
+  """A photo's name without folder or extension: what frames match on."""
+  return os.path.splitext(os.path.basename(path))[0]
+
+
+def published_poses(
+  transforms_path: str, photo_size: tuple[int, int] | None = None
+) -> tuple[dict, dict]:
+  """({photo stem: [3, 4] c2w}, {intrinsic: value}) of a transforms.json.
+
+  Frames match photos by name without extension, so the Blender layout's
+  extensionless file_paths ('./train/r_0') match too. A file with only
+  camera_angle_x (the Blender layout) gives fl_x = fl_y = w / 2 /
+  tan(camera_angle_x / 2) and the principal point at the centre of photos
+  of photo_size (w, h).
+  """
   record = utils.load_json(transforms_path)
   poses = {
-    os.path.basename(frame['file_path']): np.asarray(
+    _stem(frame['file_path']): np.asarray(
       frame['transform_matrix'], np.float64
     )[:3, :4]
     for frame in record['frames']
   }
-  return poses, {k: float(record[k]) for k in INTRINSICS if k in record}
+  intrinsics = {k: float(record[k]) for k in INTRINSICS if k in record}
+  if 'fl_x' not in intrinsics and 'camera_angle_x' in record and photo_size:
+    w, h = photo_size
+    focal = 0.5 * w / np.tan(0.5 * float(record['camera_angle_x']))
+    intrinsics.update(fl_x=focal, fl_y=focal, cx=w / 2, cy=h / 2)
+  return poses, intrinsics
 
 
 def recovered_model(model_dir: str) -> tuple[dict, dict, dict]:
@@ -118,9 +148,11 @@ def compare(recovered: dict, published: dict, turn=None) -> dict:
 
   Args:
     recovered: {name: [3, 4] c2w}.
-    published: {name: [3, 4] c2w}.
+    published: {name: [3, 4] c2w}; names match without their extensions.
     turn: [3, 3] applied on the right of every recovered rotation first.
   """
+  recovered = {_stem(name): pose for name, pose in recovered.items()}
+  published = {_stem(name): pose for name, pose in published.items()}
   names = sorted(set(recovered) & set(published))
   rec = np.stack([recovered[n] for n in names])
   if turn is not None:
@@ -138,6 +170,25 @@ def parse_args(argv=None) -> argparse.Namespace:
   )
   parser.add_argument('--camera_model', default='OPENCV')
   parser.add_argument(
+    '--upsample',
+    type=int,
+    default=1,
+    help='SfM runs on copies upsampled this many times (Lanczos; alpha '
+    'over white), for renders too small for SIFT (default 1: the photos)',
+  )
+  parser.add_argument(
+    '--sift_peak_threshold',
+    type=float,
+    default=None,
+    help="process_photos' --sift_peak_threshold (default: the tool's)",
+  )
+  parser.add_argument(
+    '--known_focal',
+    action='store_true',
+    help='give process_photos the published focal length (--focal_px), as '
+    'a user who knows the lens would',
+  )
+  parser.add_argument(
     '--scene',
     default=None,
     help='a scene tools/process_photos.py already made from --photos '
@@ -145,7 +196,18 @@ def parse_args(argv=None) -> argparse.Namespace:
   )
   parser.add_argument('--work_dir', default='/tmp/nerfocus_published_poses')
   parser.add_argument('--name', default=BENCHMARK)
-  return parser.parse_args(argv)
+  args = parser.parse_args(argv)
+  if args.upsample < 1:
+    parser.error(f'--upsample must be >= 1, got {args.upsample}')
+  return args
+
+
+def _photo_size(photo_dir: str) -> tuple[int, int]:
+  """(width, height) of the folder's first photo."""
+  with Image.open(
+    os.path.join(photo_dir, base.list_images(photo_dir)[0])
+  ) as img:
+    return img.size
 
 
 def main(argv=None):
@@ -158,22 +220,51 @@ def main(argv=None):
     'machine': common.machine(),
     'photos': os.path.abspath(args.photos),
     'transforms': os.path.abspath(args.transforms),
+    'upsample': args.upsample,
   }
+  photo_dir = args.photos
+  if args.upsample > 1:
+    photo_dir = os.path.join(args.work_dir, 'photos')
+    recovered_poses.write_upsampled(args.photos, photo_dir, args.upsample)
+  published, pub_intrinsics = published_poses(
+    args.transforms, _photo_size(photo_dir)
+  )
+  if 'camera_angle_x' not in utils.load_json(args.transforms):
+    # fl_x, cx, ... are in pixels of the published photos.
+    pub_intrinsics = {
+      k: v * args.upsample if k in ('fl_x', 'fl_y', 'cx', 'cy') else v
+      for k, v in pub_intrinsics.items()
+    }
+  focal_px = None
+  if args.known_focal:
+    if 'fl_x' not in pub_intrinsics:
+      raise SystemExit(f'{args.transforms}: no focal length for --known_focal')
+    focal_px = 0.5 * (pub_intrinsics['fl_x'] + pub_intrinsics['fl_y'])
+    report['known_focal_px'] = focal_px
   if args.scene:
     scene = args.scene
     model_dir = os.path.join(scene, 'sparse', '0')
   elif not os.path.isdir(model_dir):
     tool = recovered_poses._load_tool()
     options = tool.Options(
-      camera_model=args.camera_model, num_threads=1, factors=(), overwrite=True
+      camera_model=args.camera_model,
+      num_threads=1,
+      factors=(),
+      overwrite=True,
+      focal_px=focal_px,
+      **(
+        {'sift_peak_threshold': args.sift_peak_threshold}
+        if args.sift_peak_threshold is not None
+        else {}
+      ),
     )
     start = time.time()
-    tool.process_photos(args.photos, scene, options)
+    tool.process_photos(photo_dir, scene, options)
     report['sfm_seconds'] = time.time() - start
+    report['sfm_options'] = dataclasses.asdict(options)
   report['scene'] = os.path.abspath(scene)
   recovered, rec_intrinsics, sfm = recovered_model(model_dir)
-  photos = base.list_images(args.photos)
-  published, pub_intrinsics = published_poses(args.transforms)
+  photos = base.list_images(photo_dir)
   report['sfm'] = {
     'registered': len(recovered),
     'total': len(photos),

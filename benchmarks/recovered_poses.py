@@ -85,13 +85,22 @@ def _load_tool():
   return module
 
 
-def write_upsampled(scene: str, photo_dir: str, upsample: int) -> list[str]:
-  """The scene's photos, upsampled (Lanczos) into photo_dir; their names."""
-  names = base.list_images(os.path.join(scene, 'images'))
+def write_upsampled(src_dir: str, photo_dir: str, upsample: int) -> list[str]:
+  """The photos of src_dir, upsampled (Lanczos) into photo_dir; their names.
+
+  A photo with alpha is put over white first, as a photo of the object
+  before a white backdrop would show it.
+  """
+  names = base.list_images(src_dir)
   os.makedirs(photo_dir, exist_ok=True)
   for name in names:
-    with Image.open(os.path.join(scene, 'images', name)) as img:
-      img = img.convert('RGB')
+    with Image.open(os.path.join(src_dir, name)) as img:
+      if 'A' in img.getbands():
+        rgba = img.convert('RGBA')
+        img = Image.new('RGB', rgba.size, (255, 255, 255))
+        img.paste(rgba, mask=rgba.getchannel('A'))
+      else:
+        img = img.convert('RGB')
       size = (img.width * upsample, img.height * upsample)
       img.resize(size, Image.LANCZOS).save(os.path.join(photo_dir, name))
   return names
@@ -247,7 +256,7 @@ def main(argv=None):
   names = base.list_images(os.path.join(scene, 'images'))
   if not os.path.isdir(os.path.join(colmap_scene, 'sparse')):
     photos = os.path.join(args.work_dir, 'photos')
-    write_upsampled(scene, photos, args.upsample)
+    write_upsampled(os.path.join(scene, 'images'), photos, args.upsample)
     tool = _load_tool()
     options = tool.Options(
       camera_model=CAMERA_MODEL,

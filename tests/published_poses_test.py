@@ -71,7 +71,33 @@ def test_published_poses_reads_names_and_intrinsics(bench, tmp_path):
   ]
   path = tmp_path / 'transforms.json'
   path.write_text(json.dumps({'fl_x': 100.0, 'cx': 4.0, 'frames': frames}))
-  poses, intrinsics = bench.published_poses(str(path))
-  assert sorted(poses) == ['0000.jpg', '0001.jpg', '0002.jpg']
-  assert poses['0000.jpg'].shape == (3, 4)
+  poses, intrinsics = bench.published_poses(str(path), (640, 480))
+  assert sorted(poses) == ['0000', '0001', '0002']
+  assert poses['0000'].shape == (3, 4)
   assert intrinsics == {'fl_x': 100.0, 'cx': 4.0}
+
+
+def test_published_poses_reads_the_blender_layout(bench, tmp_path):
+  # Extensionless file_paths and only camera_angle_x, as NeRF-synthetic
+  # and tools/make_scene.py write them.
+  rng = np.random.default_rng(0)
+  frames = []
+  for i in range(3):
+    c2w = np.eye(4)
+    c2w[:3, 3] = rng.normal(size=3)
+    frames.append(
+      {'file_path': f'./train/r_{i}', 'transform_matrix': c2w.tolist()}
+    )
+  path = tmp_path / 'transforms_train.json'
+  angle = 2 * np.arctan(0.5)  # 90 px of focal length per 90 px of width
+  path.write_text(json.dumps({'camera_angle_x': angle, 'frames': frames}))
+  poses, intrinsics = bench.published_poses(str(path), (90, 60))
+  assert sorted(poses) == ['r_0', 'r_1', 'r_2']
+  np.testing.assert_allclose(
+    [intrinsics[k] for k in ('fl_x', 'fl_y', 'cx', 'cy')], [90, 90, 45, 30]
+  )
+  # The recovered model names the photos with their extension.
+  recovered = {f'{name}.png': pose for name, pose in poses.items()}
+  errors = bench.compare(recovered, poses)
+  assert errors['photos'] == 3
+  assert errors['centre_percent_max'] < 1e-6

@@ -75,7 +75,9 @@ def test_upsampled_photos_and_native_images(bench, tmp_path):
     pixels[name] = rng.integers(0, 256, (6, 8, 4), dtype=np.uint8)
     pixels[name][..., 3] = 255
     Image.fromarray(pixels[name]).save(scene / 'images' / name)
-  names = bench.write_upsampled(str(scene), str(tmp_path / 'photos'), 2)
+  names = bench.write_upsampled(
+    str(scene / 'images'), str(tmp_path / 'photos'), 2
+  )
   assert names == ['a.png', 'b.png']
   with Image.open(tmp_path / 'photos' / 'a.png') as img:
     assert (img.size, img.mode) == ((16, 12), 'RGB')
@@ -86,3 +88,16 @@ def test_upsampled_photos_and_native_images(bench, tmp_path):
   assert os.listdir(colmap_scene / 'images_2') == ['b.png']
   written = np.asarray(Image.open(colmap_scene / 'images_2' / 'b.png'))
   np.testing.assert_array_equal(written, pixels['b.png'][..., :3])
+
+
+def test_upsampled_photos_put_alpha_over_white(bench, tmp_path):
+  pixels = np.zeros((4, 4, 4), np.uint8)
+  pixels[:2] = (10, 20, 30, 255)  # opaque top half; the rest transparent
+  os.makedirs(tmp_path / 'src')
+  Image.fromarray(pixels).save(tmp_path / 'src' / 'a.png')
+  bench.write_upsampled(str(tmp_path / 'src'), str(tmp_path / 'out'), 1)
+  out = np.asarray(Image.open(tmp_path / 'out' / 'a.png'))
+  np.testing.assert_array_equal(
+    out[:2], np.broadcast_to((10, 20, 30), (2, 4, 3))
+  )
+  np.testing.assert_array_equal(out[2:], 255)
