@@ -286,6 +286,36 @@ def grid_speed_interleaved_section(report, result):
   return lines
 
 
+def trimip_cost_section(report, result):
+  """What a tri-plane mipmap read costs against the hash grid's, per step."""
+  del result
+  shapes = report['shapes']
+  lines = [
+    f'Scene `{report["scene"]}`; {shapes["batch"]} rays x '
+    f'{shapes["fine_samples"]} fine samples x {shapes["multisamples"]} '
+    f'multisamples; planes of {report["features"]} features; medians over '
+    f'{report["rounds"]} rounds of {report["repeats"]} calls.',
+    '',
+    '| what | params | ms | x the default step | estimated step with it (ms) |',
+    '|---|---|---|---|---|',
+  ]
+  estimate = report['trimip_step_ms_estimate']
+  for name, row in report['timings'].items():
+    est = f'{estimate[name]:.1f}' if name in estimate else '-'
+    lines.append(
+      f'| {name} | {row["params"]:,} | {row["ms"]:.1f} | '
+      f'{row["over_default_step"]:.2f} | {est} |'
+    )
+  lines += [
+    '',
+    'hash_grid and trimip_R: value_and_grad of the encoding alone plus an '
+    "Adam update of its parameters; the estimate is the default's step "
+    'with its grid read swapped for the tri-plane one.',
+    '',
+  ]
+  return lines
+
+
 def speed_against_section(report, result):
   """This checkout's train steps against an older commit's, in rounds."""
   base = report['baseline']
@@ -978,6 +1008,11 @@ SECTIONS = (
     'Train steps timed side by side: the proposal grid ({stem})',
     'grid_speed/grid_speed_proposal*.json',
     grid_speed_interleaved_section,
+  ),
+  Section(
+    'What a Tri-MipRF encoding would cost ({stem})',
+    'trimip_cost/trimip_cost*.json',
+    trimip_cost_section,
   ),
   Section(
     'Train steps against an older commit ({stem})',
