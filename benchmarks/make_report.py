@@ -1070,7 +1070,7 @@ SECTIONS = (
     recovered_poses_section,
   ),
   Section(
-    'Poses of real photos against the published ones ({stem})',
+    'Poses from process_photos against published or true ones ({stem})',
     'published_poses/*.json',
     published_poses_section,
   ),

@@ -143,7 +143,10 @@ def test_poses_match_the_renders(errors):
   reason='below what these renders resolve: a narrow forward-facing '
   'capture leaves focal length and depth ambiguous (recovered focal 645 '
   'px, true 711), and the true poses and focal reproject the same '
-  'features at 0.696 px against the recovered 0.697 px',
+  'features at 0.696 px against the recovered 0.697 px; the true focal '
+  '(--focal_px) still leaves 0.88 degrees. The bound is met on an object '
+  'scene at 320 x 240 (0.09 degrees, 0.50 %: benchmarks/results/'
+  'published_poses/published_poses_object_8_320.json)',
   strict=False,
 )
 def test_requested_pose_bounds(errors):
