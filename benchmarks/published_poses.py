@@ -71,15 +71,19 @@ def _stem(path: str) -> str:
 
 
 def published_poses(
-  transforms_path: str, photo_size: tuple[int, int] | None = None
+  transforms_path: str,
+  photo_size: tuple[int, int] | None = None,
+  upsample: int = 1,
 ) -> tuple[dict, dict]:
   """({photo stem: [3, 4] c2w}, {intrinsic: value}) of a transforms.json.
 
   Frames match photos by name without extension, so the Blender layout's
-  extensionless file_paths ('./train/r_0') match too. A file with only
+  extensionless file_paths ('./train/r_0') match too. The file's own
+  fl_x, fl_y, cx, cy are in pixels of the published photos: they are
+  multiplied by upsample, the photos' scale in SfM. A file with only
   camera_angle_x (the Blender layout) gives fl_x = fl_y = w / 2 /
   tan(camera_angle_x / 2) and the principal point at the centre of photos
-  of photo_size (w, h).
+  of photo_size (w, h), the size SfM sees.
   """
   record = utils.load_json(transforms_path)
   poses = {
@@ -88,7 +92,12 @@ def published_poses(
     )[:3, :4]
     for frame in record['frames']
   }
-  intrinsics = {k: float(record[k]) for k in INTRINSICS if k in record}
+  pixels = ('fl_x', 'fl_y', 'cx', 'cy')
+  intrinsics = {
+    k: float(record[k]) * (upsample if k in pixels else 1)
+    for k in INTRINSICS
+    if k in record
+  }
   if 'fl_x' not in intrinsics and 'camera_angle_x' in record and photo_size:
     w, h = photo_size
     focal = 0.5 * w / np.tan(0.5 * float(record['camera_angle_x']))
@@ -227,14 +236,8 @@ def main(argv=None):
     photo_dir = os.path.join(args.work_dir, 'photos')
     recovered_poses.write_upsampled(args.photos, photo_dir, args.upsample)
   published, pub_intrinsics = published_poses(
-    args.transforms, _photo_size(photo_dir)
+    args.transforms, _photo_size(photo_dir), args.upsample
   )
-  if 'camera_angle_x' not in utils.load_json(args.transforms):
-    # fl_x, cx, ... are in pixels of the published photos.
-    pub_intrinsics = {
-      k: v * args.upsample if k in ('fl_x', 'fl_y', 'cx', 'cy') else v
-      for k, v in pub_intrinsics.items()
-    }
   focal_px = None
   if args.known_focal:
     if 'fl_x' not in pub_intrinsics:
@@ -252,12 +255,11 @@ def main(argv=None):
       factors=(),
       overwrite=True,
       focal_px=focal_px,
-      **(
-        {'sift_peak_threshold': args.sift_peak_threshold}
-        if args.sift_peak_threshold is not None
-        else {}
-      ),
     )
+    if args.sift_peak_threshold is not None:
+      options = dataclasses.replace(
+        options, sift_peak_threshold=args.sift_peak_threshold
+      )
     start = time.time()
     tool.process_photos(photo_dir, scene, options)
     report['sfm_seconds'] = time.time() - start

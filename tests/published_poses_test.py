@@ -101,3 +101,12 @@ def test_published_poses_reads_the_blender_layout(bench, tmp_path):
   errors = bench.compare(recovered, poses)
   assert errors['photos'] == 3
   assert errors['centre_percent_max'] < 1e-6
+
+
+def test_published_pixel_intrinsics_scale_with_the_upsampling(bench, tmp_path):
+  frames = [{'file_path': 'a.jpg', 'transform_matrix': np.eye(4).tolist()}]
+  path = tmp_path / 'transforms.json'
+  record = {'fl_x': 100.0, 'cx': 4.0, 'k1': 0.1, 'frames': frames}
+  path.write_text(json.dumps(record))
+  _, intrinsics = bench.published_poses(str(path), (640, 480), upsample=2)
+  assert intrinsics == {'fl_x': 200.0, 'cx': 8.0, 'k1': 0.1}
