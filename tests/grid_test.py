@@ -424,15 +424,17 @@ def test_max_pyramid_reads_bound_the_values_within_their_cover(cells):
   values = rng.normal(size=(cells + 1,) * 3).astype(np.float32)
   table = jnp.asarray(values.reshape(-1, 1))
   num_levels = 3
-  pyramid = grid.max_pyramid(jnp.asarray(values), num_levels)
+  # Jitted: one compile is quicker than dispatching the passes op by op.
+  pyramid = jax.jit(grid.max_pyramid, static_argnums=1)(
+    jnp.asarray(values), num_levels
+  )
   assert [v.shape[0] for v in pyramid] == [
     -(-cells // 2**i) + 1 for i in range(num_levels + 1)
   ]
   x = jnp.asarray(rng.uniform(size=(400, 3)), jnp.float32)
   level = rng.integers(1, num_levels + 1, 400)
-  got = np.asarray(
-    grid.read_max_pyramid(table, pyramid, x, jnp.asarray(level, jnp.int32))
-  )[:, 0]
+  read = jax.jit(grid.read_max_pyramid)
+  got = np.asarray(read(table, pyramid, x, jnp.asarray(level, jnp.int32)))[:, 0]
   vertices = _vertex_positions(cells)
   flat = values.reshape(-1).astype(np.float64)
   cover = grid.MAX_PYRAMID_COVER
@@ -442,7 +444,7 @@ def test_max_pyramid_reads_bound_the_values_within_their_cover(cells):
     assert out <= flat[dist <= (cover + 2) * 2**lvl].max() + 1e-6
   layout = grid.make_layout(1, 14, 1, cells, cells)
   np.testing.assert_allclose(
-    grid.read_max_pyramid(table, pyramid, x, jnp.zeros(400, jnp.int32)),
+    read(table, pyramid, x, jnp.zeros(400, jnp.int32)),
     grid.interpolate(table, x, layout)[:, 0],
     rtol=0,
     atol=1e-6,
@@ -473,7 +475,7 @@ def test_max_pyramid_gradient_goes_to_the_windows_argmax():
   rng = np.random.default_rng(3)
   values = rng.normal(size=(17, 17, 17)).astype(np.float32)
   x = jnp.asarray([[0.37, 0.52, 0.61]], jnp.float32)
-  pyramid = grid.max_pyramid(jnp.asarray(values), 2)
+  pyramid = jax.jit(grid.max_pyramid, static_argnums=1)(jnp.asarray(values), 2)
 
   def read(table):
     return grid.read_max_pyramid(table, pyramid, x, jnp.asarray([2])).sum()

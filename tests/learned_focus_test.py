@@ -128,7 +128,7 @@ def test_focus_is_recovered_in_a_fixed_scene(tiny_scene, tmp_path):
     return model.apply({'params': model_params}, None, r, 1.0)[-1]['rgb']
 
   truth = {'raw': -jnp.log(jnp.array([3.5])) / config.focus_lr_mult}
-  target = render(truth)
+  target = jax.jit(render)(truth)
   tx = optax.adam(5e-3)
 
   @jax.jit

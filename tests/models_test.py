@@ -1,6 +1,7 @@
 """Tests for models.py: shapes, A = 0 equivalence, extreme lens values."""
 
 import dataclasses
+import functools
 import json
 import os
 import types
@@ -91,7 +92,8 @@ def test_extreme_lens_values_are_finite(model_and_rays):
     aperture=jnp.repeat(jnp.asarray(lens_grid[:, :1], jnp.float32), n, 0),
     focus_dist=jnp.repeat(jnp.asarray(lens_grid[:, 1:], jnp.float32), n, 0),
   )
-  out = model.apply({'params': params}, None, tiled, jnp.ones((1, 1)))[-1]
+  apply = jax.jit(model.apply)
+  out = apply({'params': params}, None, tiled, jnp.ones((1, 1)))[-1]
   for key in ('rgb', 'depth', 'acc'):
     assert np.all(np.isfinite(out[key])), key
 
@@ -107,7 +109,7 @@ def test_gradients_finite_with_defocus(model_and_rays):
     out = model.apply({'params': p}, jax.random.PRNGKey(0), rays, 1.0)[-1]
     return jnp.mean(out['rgb'] ** 2)
 
-  grads = jax.grad(loss)(params)
+  grads = jax.jit(jax.grad(loss))(params)
   assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grads))
 
 
@@ -327,9 +329,10 @@ def _variant_renders(debug_config, variants, aperture=0.2):
       lambda x: x[0, ::4, ::4].reshape(-1, x.shape[-1]), test.rays
     )
     lensed = rays.replace(aperture=jnp.full_like(rays.aperture, aperture))
+    apply = jax.jit(model.apply)
 
-    def rgb(r, scale, model=model, params=params):
-      out = model.apply(
+    def rgb(r, scale, apply=apply, params=params):
+      out = apply(
         {'params': params}, jax.random.PRNGKey(3), r, jnp.full((1, 1), scale)
       )
       return np.asarray(out[-1]['rgb'])
@@ -478,15 +481,17 @@ def test_a_proposal_grid_places_the_fine_samples_and_trains(debug_config):
     assert int(stats['finite']) == 1
   assert np.abs(np.asarray(state.params['proposal']['table']) - table).max() > 0
   no_interlevel = dataclasses.replace(config, interlevel_loss_mult=0.0)
-  grads = jax.grad(
-    lambda p: train_utils._batch_loss(
-      p,
-      model,
-      no_interlevel,
-      (rays, jnp.zeros((16, 3)), None, None),
-      (jax.random.PRNGKey(0), None),
-      jnp.ones((1, 1)),
-    )[0]
+  grads = jax.jit(
+    jax.grad(
+      lambda p: train_utils._batch_loss(
+        p,
+        model,
+        no_interlevel,
+        (rays, jnp.zeros((16, 3)), None, None),
+        (jax.random.PRNGKey(0), None),
+        jnp.ones((1, 1)),
+      )[0]
+    )
   )(state.params)
   np.testing.assert_array_equal(grads['proposal']['table'], 0.0)
 
@@ -552,15 +557,22 @@ def test_proposal_bounds_the_density_over_a_wide_cone_s_cross_section():
   points = np.stack([np.full_like(z, d), 0 * z, z], -1)
   empty = _softplus(-8.0 + bias)
 
-  def read(radius, cone_levels):
-    module = models.ProposalGrid(resolution=res, cone_levels=cone_levels)
-    out = module.apply(
-      {'params': {'table': table}},
-      jnp.asarray(points, jnp.float32),
-      jnp.full(z.shape, radius, jnp.float32),
-      jnp.zeros(3),
-      1.0,
+  # One compiled read per cone_levels: quicker than dispatching each op.
+  reads = {
+    levels: jax.jit(
+      functools.partial(
+        models.ProposalGrid(resolution=res, cone_levels=levels).apply,
+        {'params': {'table': table}},
+        jnp.asarray(points, jnp.float32),
+        box_center=jnp.zeros(3),
+        box_half_size=1.0,
+      )
     )
+    for levels in (0, 4)
+  }
+
+  def read(radius, cone_levels):
+    out = reads[cone_levels](jnp.full(z.shape, radius, jnp.float32))
     return tuple(np.asarray(v, np.float64) for v in out)
 
   axis, _ = read(0.0, 0)
@@ -647,7 +659,8 @@ def test_a_wide_cone_s_fine_samples_reach_a_blob_beside_its_axis(
     model, variables = _blob_model(debug_config, cone_levels)
     params = dict(variables['params'])
     params['proposal'] = {'table': _proposal_table(32, -10.0, blobs)}
-    outs = model.apply(
+    # Jitted: one compile is quicker than dispatching the ops one by one.
+    outs = jax.jit(model.apply)(
       {'params': params}, None, _lens_rays(aperture), jnp.ones((1, 1))
     )
     t = np.asarray(outs[-1]['tdist'][0])
@@ -685,11 +698,12 @@ def test_proposal_loss_gradients_are_finite_for_wide_cones(debug_config):
 
   rng = np.random.default_rng(0)
   shape = params['proposal']['table'].shape
+  value_and_grad = jax.jit(jax.value_and_grad(loss))
   for table in (
     jnp.full(shape, -6.0),
     jnp.asarray(rng.normal(size=shape) - 6, jnp.float32),
   ):
-    value, g = jax.value_and_grad(loss)(table)
+    value, g = value_and_grad(table)
     assert float(value) > 0 and np.all(np.isfinite(g))
     assert np.abs(np.asarray(g)).max() > 0
 
@@ -735,7 +749,7 @@ def test_contraction_changes_the_reads_and_stays_finite(model_and_rays):
     outs = contracted.apply({'params': p}, jax.random.PRNGKey(0), rays, 1.0)
     return jnp.mean(outs[-1]['rgb'] ** 2)
 
-  grads = jax.grad(loss)(params)
+  grads = jax.jit(jax.grad(loss))(params)
   assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grads))
   with pytest.raises(ValueError, match='Model.contraction must be one of'):
     model.clone(contraction='zipnerf').apply({'params': params}, None, rays, 1)
