@@ -745,7 +745,7 @@ class Model(nn.Module):
 
 
 def border_background_logit(
-  images: np.ndarray, margin: float = 0.02
+  images: np.ndarray, margin: float = 1e-3
 ) -> np.ndarray:
   """A learned background's starting logit: the images' border colour.
 
@@ -753,7 +753,10 @@ def border_background_logit(
   paints a plain backdrop as a haze within its first steps and leaves the
   background no transmittance to learn from. The per-channel median of
   every image's outermost rows and columns is the backdrop where the object
-  sits inside the frame.
+  sits inside the frame. The clip stays close to it: a white backdrop
+  started at 0.98 had the field paint a white haze before it while the
+  colour climbed, 1.8 dB on object_9 (docs/experiments.md, 'A learned
+  background colour').
 
   Args:
     images: [N, H, W, 3] training images in [0, 1].

@@ -949,7 +949,10 @@ def test_an_unknown_background_raises(model_and_rays):
 
 def test_border_background_logit_is_the_border_s_median_colour():
   """The border's colour wins over an object in the middle and a few odd
-  border pixels; a pure white or black border gives a finite logit."""
+  border pixels; a pure white or black border gives a finite logit within
+  2e-3 of it (a colour 2 % off white made the field paint a white haze
+  before the backdrop: docs/experiments.md, 'A learned background
+  colour')."""
   images = np.full((3, 12, 16, 3), [0.2, 0.6, 0.9], np.float32)
   images[:, 3:9, 4:12] = [1.0, 0.0, 0.0]  # The object.
   images[:, 0, :2] = 0.0  # A few dark pixels on the border.
@@ -960,9 +963,7 @@ def test_border_background_logit_is_the_border_s_median_colour():
   for value in (0.0, 1.0):
     logit = models.border_background_logit(np.full((1, 4, 4, 3), value))
     assert np.all(np.isfinite(logit)) and logit.dtype == np.float32
-    np.testing.assert_allclose(
-      1 / (1 + np.exp(-logit)), abs(value - 0.02), atol=1e-6
-    )
+    np.testing.assert_allclose(1 / (1 + np.exp(-logit)), value, atol=2e-3)
 
 
 def test_train_reports_the_learned_background_and_eval_restores_it(
