@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import gin
 import imageio.v3 as iio
 import numpy as np
 from PIL import Image
@@ -125,7 +126,13 @@ def make_tiny_blender_scene(
 
 
 def plain_config(data_dir, **kwargs):
-  """A Config of data_dir without P-training (one sharp kernel)."""
+  """A Config of data_dir without P-training (one sharp kernel).
+
+  gin is cleared first: Config is configurable, so bindings that an
+  earlier test in the same process parsed (Config.white_bkgd = False from
+  backdrop.gin, say) would otherwise set its other fields.
+  """
+  gin.clear_config()
   kwargs.setdefault('blur_kernel_sizes', (1,))
   kwargs.setdefault('blur_kernel_probs', (1.0,))
   return configs.Config(data_dir=str(data_dir), **kwargs)
