@@ -31,6 +31,8 @@ setuptools.setup(
   extras_require={
     'test': [
       'pytest>=7.0',
+      # The suite runs on both cores (-n 2), each test file on one worker.
+      'pytest-xdist>=3.0',
       'scikit-image>=0.21',
       'hypothesis>=6.0',
       'ruff>=0.6',

@@ -23,11 +23,18 @@ def compilation_cache(tmp_path_factory):
   The suite compiles the same debug-model programs many times, in this
   process and in the train.py / eval.py / render.py subprocesses (which
   inherit the environment variable); later compiles load them from the
-  cache. A cache the caller already set is kept.
+  cache. Under pytest-xdist (-n) the workers share one. A cache the caller
+  already set is kept.
   """
   path = os.environ.get('JAX_COMPILATION_CACHE_DIR')
   if not path:
-    path = str(tmp_path_factory.mktemp('jax_cache'))
+    if os.environ.get('PYTEST_XDIST_WORKER'):
+      # The workers' base folders share this session's parent folder.
+      shared = tmp_path_factory.getbasetemp().parent / 'jax_cache'
+      shared.mkdir(exist_ok=True)
+      path = str(shared)
+    else:
+      path = str(tmp_path_factory.mktemp('jax_cache'))
     os.environ['JAX_COMPILATION_CACHE_DIR'] = path
   jax.config.update('jax_compilation_cache_dir', path)
   return path
