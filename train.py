@@ -183,12 +183,6 @@ def _build_model(config, dataset, init_rng, is_main):
   configs.load_config(save_dir=config.train_dir if is_main else None)
   model_params, _ = learned_focus.split_params(state.params)
   num_params = models.num_params(exposure.split_params(model_params)[0])
-  if model.background == 'learned':
-    print(
-      "learned background (Model.background), started at the photos' "
-      f'border colour: {_background_colour(state.params)}',
-      file=sys.stderr,
-    )
   if num_exposure:
     print(
       f'per-image colour corrections of {num_exposure} training images '
@@ -406,6 +400,18 @@ def main(argv):
   state = parallel.replicate(mesh, state)
   mgr = checkpoints.manager(config.train_dir, config.keep_checkpoints)
   state, start_step = _restore_or_init(config, mgr, state, is_main)
+  if model.background == 'learned':
+    # A resumed or initialised run's colour is its checkpoint's.
+    where = (
+      "started at the photos' border colour"
+      if start_step == 0 and not config.init_from
+      else f'at step {start_step}'
+    )
+    print(
+      f'learned background (Model.background), {where}: '
+      f'{_background_colour(state.params)}',
+      file=sys.stderr,
+    )
   train_step = train_utils.create_train_step(
     model, config, lr_fn, mesh if sharded else None
   )

@@ -969,8 +969,9 @@ def test_border_background_logit_is_the_border_s_median_colour():
 def test_train_reports_the_learned_background_and_eval_restores_it(
   tiny_scene, tmp_path
 ):
-  """train.py with backdrop.gin prints the starting and the trained colour;
-  the trained model loads with its background."""
+  """train.py with backdrop.gin prints the starting and the trained colour
+  (resumed, the checkpoint's colour, not the border's); the trained model
+  loads with its background."""
   train_dir = str(tmp_path / 'run')
   proc = scene_fixtures.run_cli(
     'train.py',
@@ -992,4 +993,19 @@ def test_train_reports_the_learned_background_and_eval_restores_it(
   model, params, step = cli.load_trained_model(config, test)
   assert step == 3 and model.background == 'learned'
   rgb = 1 / (1 + np.exp(-np.asarray(params['background'])))
-  assert final[0].endswith('(' + ', '.join(f'{c:.3f}' for c in rgb) + ')')
+  colour = '(' + ', '.join(f'{c:.3f}' for c in rgb) + ')'
+  assert final[0].endswith(colour)
+  # Resumed, the run starts from its checkpoint's colour and says so.
+  proc = scene_fixtures.run_cli(
+    'train.py',
+    f'--gin_configs={DEBUG_GIN}',
+    f'--gin_configs={BACKDROP_GIN}',
+    f'--data_dir={tiny_scene}',
+    f'--train_dir={train_dir}',
+    '--gin_bindings=Config.max_steps = 4',
+  )
+  assert proc.returncode == 0, proc.stderr
+  assert 'border colour' not in proc.stderr
+  assert f'learned background (Model.background), at step 3: {colour}' in (
+    proc.stderr
+  )
