@@ -402,11 +402,11 @@ def main(argv):
   state, start_step = _restore_or_init(config, mgr, state, is_main)
   if model.background == 'learned':
     # A resumed or initialised run's colour is its checkpoint's.
-    where = (
-      "started at the photos' border colour"
-      if start_step == 0 and not config.init_from
-      else f'at step {start_step}'
-    )
+    where = "started at the photos' border colour"
+    if start_step:
+      where = f'at step {start_step}'
+    elif config.init_from:
+      where = f'from {config.init_from}'
     print(
       f'learned background (Model.background), {where}: '
       f'{_background_colour(state.params)}',

@@ -755,8 +755,8 @@ def border_background_logit(
   every image's outermost rows and columns is the backdrop where the object
   sits inside the frame. The clip stays close to it: a white backdrop
   started at 0.98 had the field paint a white haze before it while the
-  colour climbed, 1.8 dB on object_9 (docs/experiments.md, 'A learned
-  background colour').
+  colour climbed, 1.8 dB on object_9 (docs/experiments.md, 'Where the
+  2.2 dB went').
 
   Args:
     images: [N, H, W, 3] training images in [0, 1].

@@ -951,8 +951,8 @@ def test_border_background_logit_is_the_border_s_median_colour():
   """The border's colour wins over an object in the middle and a few odd
   border pixels; a pure white or black border gives a finite logit within
   2e-3 of it (a colour 2 % off white made the field paint a white haze
-  before the backdrop: docs/experiments.md, 'A learned background
-  colour')."""
+  before the backdrop: docs/experiments.md, 'Where the 2.2 dB
+  went')."""
   images = np.full((3, 12, 16, 3), [0.2, 0.6, 0.9], np.float32)
   images[:, 3:9, 4:12] = [1.0, 0.0, 0.0]  # The object.
   images[:, 0, :2] = 0.0  # A few dark pixels on the border.
