@@ -973,15 +973,20 @@ def test_train_reports_the_learned_background_and_eval_restores_it(
   (resumed, the checkpoint's colour, not the border's); the trained model
   loads with its background."""
   train_dir = str(tmp_path / 'run')
-  proc = scene_fixtures.run_cli(
-    'train.py',
-    f'--gin_configs={DEBUG_GIN}',
-    f'--gin_configs={BACKDROP_GIN}',
-    f'--data_dir={tiny_scene}',
-    f'--train_dir={train_dir}',
-    '--gin_bindings=Config.max_steps = 3',
-  )
-  assert proc.returncode == 0, proc.stderr
+
+  def train(max_steps):
+    proc = scene_fixtures.run_cli(
+      'train.py',
+      f'--gin_configs={DEBUG_GIN}',
+      f'--gin_configs={BACKDROP_GIN}',
+      f'--data_dir={tiny_scene}',
+      f'--train_dir={train_dir}',
+      f'--gin_bindings=Config.max_steps = {max_steps}',
+    )
+    assert proc.returncode == 0, proc.stderr
+    return proc
+
+  proc = train(3)
   assert "started at the photos' border colour: (" in proc.stderr
   final = [
     line for line in proc.stderr.splitlines() if 'learned background: (' in line
@@ -996,15 +1001,7 @@ def test_train_reports_the_learned_background_and_eval_restores_it(
   colour = '(' + ', '.join(f'{c:.3f}' for c in rgb) + ')'
   assert final[0].endswith(colour)
   # Resumed, the run starts from its checkpoint's colour and says so.
-  proc = scene_fixtures.run_cli(
-    'train.py',
-    f'--gin_configs={DEBUG_GIN}',
-    f'--gin_configs={BACKDROP_GIN}',
-    f'--data_dir={tiny_scene}',
-    f'--train_dir={train_dir}',
-    '--gin_bindings=Config.max_steps = 4',
-  )
-  assert proc.returncode == 0, proc.stderr
+  proc = train(4)
   assert 'border colour' not in proc.stderr
   assert f'learned background (Model.background), at step 3: {colour}' in (
     proc.stderr
