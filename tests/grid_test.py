@@ -414,6 +414,10 @@ def _vertex_positions(n):
   return zyx.reshape(-1, 3)[:, ::-1].astype(np.float64)
 
 
+# Jitted: one compile is quicker than dispatching the passes op by op.
+_max_pyramid = jax.jit(grid.max_pyramid, static_argnums=1)
+
+
 @pytest.mark.parametrize('cells', [8, 9])
 def test_max_pyramid_reads_bound_the_values_within_their_cover(cells):
   """Level L >= 1 read at p is >= every level-0 value within
@@ -424,10 +428,7 @@ def test_max_pyramid_reads_bound_the_values_within_their_cover(cells):
   values = rng.normal(size=(cells + 1,) * 3).astype(np.float32)
   table = jnp.asarray(values.reshape(-1, 1))
   num_levels = 3
-  # Jitted: one compile is quicker than dispatching the passes op by op.
-  pyramid = jax.jit(grid.max_pyramid, static_argnums=1)(
-    jnp.asarray(values), num_levels
-  )
+  pyramid = _max_pyramid(jnp.asarray(values), num_levels)
   assert [v.shape[0] for v in pyramid] == [
     -(-cells // 2**i) + 1 for i in range(num_levels + 1)
   ]
@@ -475,7 +476,7 @@ def test_max_pyramid_gradient_goes_to_the_windows_argmax():
   rng = np.random.default_rng(3)
   values = rng.normal(size=(17, 17, 17)).astype(np.float32)
   x = jnp.asarray([[0.37, 0.52, 0.61]], jnp.float32)
-  pyramid = jax.jit(grid.max_pyramid, static_argnums=1)(jnp.asarray(values), 2)
+  pyramid = _max_pyramid(jnp.asarray(values), 2)
 
   def read(table):
     return grid.read_max_pyramid(table, pyramid, x, jnp.asarray([2])).sum()
