@@ -39,6 +39,28 @@ def random_split(rng: Optional[jax.Array]):
   return tuple(jax.random.split(rng))
 
 
+class _DenseParams(nn.Module):
+  """nn.Dense's parameters (named, shaped, initialised as nn.Dense's), unused.
+
+  For a layer that another one folds into its own product
+  (_BroadcastConcatDense's `pre`), so that checkpoints keep nn.Dense's tree.
+
+  Attributes:
+    features: output width.
+  """
+
+  features: int
+
+  @nn.compact
+  def __call__(self, in_features: int) -> tuple[jax.Array, jax.Array]:
+    """Returns the kernel [in_features, features] and bias [features]."""
+    kernel = self.param(
+      'kernel', nn.initializers.lecun_normal(), (in_features, self.features)
+    )
+    bias = self.param('bias', nn.initializers.zeros_init(), (self.features,))
+    return kernel, bias
+
+
 class _BroadcastConcatDense(nn.Module):
   """nn.Dense of concat([x, broadcast(y)]) without building the concat.
 
@@ -54,23 +76,40 @@ class _BroadcastConcatDense(nn.Module):
   features: int
 
   @nn.compact
-  def __call__(self, x: jax.Array, y: jax.Array) -> jax.Array:
+  def __call__(
+    self,
+    x: jax.Array,
+    y: jax.Array,
+    pre: Optional[tuple[jax.Array, jax.Array]] = None,
+  ) -> jax.Array:
     """Evaluates the layer.
 
     Args:
       x: [..., n, Dx] per-sample inputs.
       y: [..., Dy] per-ray inputs.
+      pre: None, or an affine layer (kernel [Dx, D], bias [D]) that x goes
+        through first, with no activation between (mip-NeRF's bottleneck).
+        It is folded into this layer's x half: x @ (K_pre @ K_x) is one
+        product per sample where the two layers take two, and equals them
+        up to float rounding. The layer then sees concat([pre(x), y]).
 
     Returns:
       [..., n, features] the layer's output on concat([x, y]) per sample.
     """
-    width = x.shape[-1] + y.shape[-1]
+    dx = x.shape[-1] if pre is None else pre[0].shape[-1]
     kernel = self.param(
-      'kernel', nn.initializers.lecun_normal(), (width, self.features)
+      'kernel',
+      nn.initializers.lecun_normal(),
+      (dx + y.shape[-1], self.features),
     )
     bias = self.param('bias', nn.initializers.zeros_init(), (self.features,))
-    per_ray = y @ kernel[x.shape[-1] :] + bias
-    return x @ kernel[: x.shape[-1]] + per_ray[..., None, :]
+    kernel_x = kernel[:dx]
+    per_ray = y @ kernel[dx:] + bias
+    if pre is not None:
+      pre_kernel, pre_bias = pre
+      per_ray = per_ray + pre_bias @ kernel_x
+      kernel_x = pre_kernel @ kernel_x
+    return x @ kernel_x + per_ray[..., None, :]
 
 
 @gin.configurable
@@ -118,16 +157,17 @@ class MLP(nn.Module):
     if view_enc is None:
       raw_rgb = dense(3, name='rgb')(x)
     else:
-      # The first layer after the view input sees [bottleneck, view_enc].
-      x = dense(self.net_width, name='bottleneck')(x)
+      # The first layer after the view input sees [bottleneck, view_enc];
+      # the bottleneck, linear, is folded into that layer's product.
+      bottleneck = _DenseParams(self.net_width, name='bottleneck')(x.shape[-1])
       for i in range(self.net_depth_viewdirs):
         if i == 0:
           layer = _BroadcastConcatDense(self.net_width_viewdirs, name='view_0')
-          x = nn.relu(layer(x, view_enc))
+          x = nn.relu(layer(x, view_enc, bottleneck))
         else:
           x = nn.relu(dense(self.net_width_viewdirs, name=f'view_{i}')(x))
       if self.net_depth_viewdirs == 0:
-        raw_rgb = _BroadcastConcatDense(3, name='rgb')(x, view_enc)
+        raw_rgb = _BroadcastConcatDense(3, name='rgb')(x, view_enc, bottleneck)
       else:
         raw_rgb = dense(3, name='rgb')(x)
     rgb = nn.sigmoid(raw_rgb) * (1 + 2 * self.rgb_padding) - self.rgb_padding

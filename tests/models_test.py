@@ -454,6 +454,92 @@ def test_broadcast_concat_dense_is_dense_of_the_concatenation():
   )
 
 
+def _mlp_reference(params, x, view_enc, skip_layer):
+  """mip-NeRF's MLP in float64 numpy, every layer applied as written (the
+  bottleneck too): [n_rays, n, F], [n_rays, V] -> rgb, density."""
+  p = jax.tree.map(lambda a: np.asarray(a, np.float64), params)
+  x, view_enc = np.asarray(x, np.float64), np.asarray(view_enc, np.float64)
+
+  def dense(name, v):
+    return v @ p[name]['kernel'] + p[name]['bias']
+
+  inputs, depth = x, 0
+  while f'trunk_{depth}' in p:
+    x = np.maximum(dense(f'trunk_{depth}', x), 0)
+    if skip_layer > 0 and depth % skip_layer == 0 and depth > 0:
+      x = np.concatenate([x, inputs], -1)
+    depth += 1
+  density = np.logaddexp(0, dense('density', x)[..., 0] - 1)
+  x = dense('bottleneck', x)
+  view = np.broadcast_to(view_enc[:, None], x.shape[:-1] + view_enc.shape[-1:])
+  x = np.concatenate([x, view], -1)
+  i = 0
+  while f'view_{i}' in p:
+    x = np.maximum(dense(f'view_{i}', x), 0)
+    i += 1
+  rgb = 1 / (1 + np.exp(-dense('rgb', x))) * 1.002 - 0.001
+  return rgb, density
+
+
+@pytest.mark.parametrize(
+  'depth, skip_layer, view_depth', [(2, 0, 1), (5, 4, 2), (2, 0, 0)]
+)
+def test_mlp_with_the_bottleneck_folded_is_mip_nerf_s_mlp(
+  depth, skip_layer, view_depth
+):
+  """The linear bottleneck is folded into the view layer's product (one
+  per-sample product instead of two), yet the parameters keep nn.Dense's
+  names and shapes, and rgb, density and their gradients match mip-NeRF's
+  layers applied one by one (float64 numpy)."""
+  rng = np.random.default_rng(1)
+  x = jnp.asarray(rng.normal(size=(6, 9, 24)), jnp.float32)
+  view_enc = jnp.asarray(rng.normal(size=(6, 27)), jnp.float32)
+  mlp = models.MLP(
+    net_depth=depth,
+    net_width=48,
+    net_depth_viewdirs=view_depth,
+    net_width_viewdirs=32,
+    skip_layer=skip_layer,
+  )
+  params = mlp.init(jax.random.PRNGKey(0), x, view_enc)['params']
+  trunk_out = 48 + (24 if skip_layer and depth - 1 >= skip_layer else 0)
+  assert params['bottleneck']['kernel'].shape == (trunk_out, 48)
+  assert params['bottleneck']['bias'].shape == (48,)
+  first = 'view_0' if view_depth else 'rgb'
+  assert params[first]['kernel'].shape[0] == 48 + 27
+  # Nonzero biases, so the folded bias term is exercised.
+  params = jax.tree.map(
+    lambda a: a + 0.1 * jnp.asarray(rng.normal(size=a.shape), a.dtype),
+    params,
+  )
+  rgb, density = mlp.apply({'params': params}, x, view_enc)
+  ref_rgb, ref_density = _mlp_reference(params, x, view_enc, skip_layer)
+  np.testing.assert_allclose(rgb, ref_rgb, rtol=1e-5, atol=1e-5)
+  np.testing.assert_allclose(density, ref_density, rtol=1e-5, atol=1e-5)
+
+  weights = rng.normal(size=(6, 9, 3))
+
+  def loss(p):
+    rgb, density = mlp.apply({'params': p}, x, view_enc)
+    return jnp.sum(rgb * weights) + jnp.sum(jnp.sin(density))
+
+  grads = jax.jit(jax.grad(loss))(params)
+  eps = 1e-6  # float64 differences; small enough not to cross a ReLU kink
+  for name in ('bottleneck', first):
+    for leaf in ('kernel', 'bias'):
+      g = np.asarray(grads[name][leaf]).ravel()
+      for index in rng.choice(g.size, min(4, g.size), replace=False):
+
+        def shifted(delta, name=name, leaf=leaf, index=index):
+          q = jax.tree.map(lambda a: np.asarray(a, np.float64), params)
+          q[name][leaf].ravel()[index] += delta
+          r, d = _mlp_reference(q, x, view_enc, skip_layer)
+          return np.sum(r * weights) + np.sum(np.sin(d))
+
+        numeric = (shifted(eps) - shifted(-eps)) / (2 * eps)
+        np.testing.assert_allclose(g[index], numeric, rtol=2e-3, atol=2e-4)
+
+
 def test_a_proposal_grid_places_the_fine_samples_and_trains(debug_config):
   """Model.coarse_field = 'proposal_grid': the coarse level has weights but
   no colour, the interlevel loss trains the proposal table (and only the
