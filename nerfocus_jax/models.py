@@ -40,7 +40,7 @@ def random_split(rng: Optional[jax.Array]):
 
 
 class _DenseParams(nn.Module):
-  """nn.Dense's parameters (named, shaped, initialised as nn.Dense's), unused.
+  """nn.Dense's parameters (named, shaped, initialised as its), not applied.
 
   For a layer that another one folds into its own product
   (_BroadcastConcatDense's `pre`), so that checkpoints keep nn.Dense's tree.
