@@ -113,6 +113,9 @@ class Config:
   # Weight of the interlevel loss that trains a proposal level
   # (Model.coarse_field = 'proposal_grid'; mip-NeRF 360 uses 1).
   interlevel_loss_mult: float = 1.0
+  # Weight of mip-NeRF 360's distortion loss on the fine level's weights
+  # (stepfun.lossfun_distortion); 0 leaves it out of the step.
+  distortion_loss_mult: float = 0.0
   adam_beta1: float = 0.9
   adam_beta2: float = 0.999
   adam_eps: float = 1e-6

@@ -228,3 +228,31 @@ def lossfun_outer(
   t = jax.lax.stop_gradient(t)
   excess = jnp.maximum(0.0, w - outer_bound(t, t_env, w_env))
   return jnp.mean(jnp.sum(excess**2 / (w + _EPS), axis=-1))
+
+
+def lossfun_distortion(t: jax.Array, w: jax.Array) -> jax.Array:
+  """mip-NeRF 360's distortion loss (Eq. 15) on each ray's normalised t.
+
+  The double integral of w(s) w(s') |s - s'| over the ray plus each
+  interval's self term, for a step function of weights: it is smallest
+  when the weight sits in one short interval, so it pulls half-transparent
+  haze and floaters onto surfaces. t is mapped to [0, 1] per ray (its
+  first to its last endpoint), so the loss has no units. O(n) by running
+  sums: sum_{i,j} w_i w_j |m_i - m_j| = 2 sum_i w_i (m_i W_<i - S_<i),
+  with m the midpoints, W_<i and S_<i the sums of w_j and w_j m_j for j < i.
+
+  Args:
+    t: [..., n + 1] sorted endpoints.
+    w: [..., n] weights.
+
+  Returns:
+    The mean over rays of the loss.
+  """
+  span = jnp.maximum(t[..., -1:] - t[..., :1], _EPS)
+  s = (t - t[..., :1]) / span
+  mid = (s[..., 1:] + s[..., :-1]) / 2
+  w_before = jnp.cumsum(w, axis=-1) - w
+  wm_before = jnp.cumsum(w * mid, axis=-1) - w * mid
+  inter = 2 * jnp.sum(w * (mid * w_before - wm_before), axis=-1)
+  intra = jnp.sum(w**2 * (s[..., 1:] - s[..., :-1]), axis=-1) / 3
+  return jnp.mean(inter + intra)

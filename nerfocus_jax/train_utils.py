@@ -172,7 +172,8 @@ def _batch_loss(
     The total loss and the colour loss of each level with a colour (after
     the colour corrections, if any), coarse first; a proposal level adds
     config.interlevel_loss_mult times its interlevel loss against the finest
-    level's weights instead.
+    level's weights instead; config.distortion_loss_mult > 0 adds that
+    times the distortion loss of the finest level's weights.
   """
   rays, target, image_ids, weights = batch
   render_key, split_key = keys
@@ -206,6 +207,11 @@ def _batch_loss(
         loss = loss + config.interlevel_loss_mult * stepfun.lossfun_outer(
           fine['tdist'], fine['weights'], proposal['tdist'], proposal['weights']
         )
+  if config.distortion_loss_mult > 0:
+    with jax.named_scope('distortion_loss'):
+      loss = loss + config.distortion_loss_mult * stepfun.lossfun_distortion(
+        fine['tdist'], fine['weights']
+      )
   return loss, losses
 
 

@@ -540,6 +540,45 @@ def test_mlp_with_the_bottleneck_folded_is_mip_nerf_s_mlp(
         np.testing.assert_allclose(g[index], numeric, rtol=2e-3, atol=2e-4)
 
 
+def test_the_distortion_loss_adds_to_the_batch_loss_and_trains(debug_config):
+  """Config.distortion_loss_mult > 0 adds that times the fine level's
+  distortion loss (stepfun.lossfun_distortion) to the batch loss, and the
+  train step stays finite."""
+  config = debug_config(
+    *_GRID_BINDINGS,
+    "Model.coarse_field = 'proposal_grid'",
+    'ProposalGrid.resolution = 8',
+    'Config.distortion_loss_mult = 0.5',
+  )
+  dataset = datasets.load_dataset('train', config)
+  model, state, lr_fn = _grid_state(config, dataset)
+  rays = jax.tree.map(lambda x: x.reshape(-1, x.shape[-1])[:16], dataset.rays)
+  key, radius_scale = jax.random.PRNGKey(0), jnp.ones((1, 1))
+  batch = (rays, jnp.zeros((16, 3)), None, None)
+
+  def loss(c):
+    return jax.jit(
+      lambda p: train_utils._batch_loss(
+        p, model, c, batch, (key, None), radius_scale
+      )[0]
+    )(state.params)
+
+  without = dataclasses.replace(config, distortion_loss_mult=0.0)
+  fine = jax.jit(
+    lambda p: model.apply({'params': p}, key, rays, radius_scale)[-1]
+  )(state.params)
+  expected = 0.5 * stepfun.lossfun_distortion(fine['tdist'], fine['weights'])
+  assert float(expected) > 0
+  np.testing.assert_allclose(
+    loss(config) - loss(without), expected, rtol=1e-3, atol=1e-6
+  )
+  step = train_utils.create_train_step(model, config, lr_fn)
+  data = jax.device_put(batching.make_train_data(dataset, config))
+  indices = np.arange(config.batch_size, dtype=np.int32)
+  _, stats, _ = step(jax.random.PRNGKey(1), state, data, indices)
+  assert int(stats['finite']) == 1
+
+
 def test_a_proposal_grid_places_the_fine_samples_and_trains(debug_config):
   """Model.coarse_field = 'proposal_grid': the coarse level has weights but
   no colour, the interlevel loss trains the proposal table (and only the

@@ -143,3 +143,43 @@ def test_interlevel_loss_is_zero_under_the_envelope_and_trains_only_it():
   assert float(loss) > 0.1
   np.testing.assert_array_equal(g_w, 0.0)
   assert np.all(np.isfinite(g_env)) and float(jnp.min(g_env)) < 0
+
+
+def test_distortion_loss_is_the_double_integral_of_the_step_function():
+  """lossfun_distortion against a float64 midpoint quadrature (400
+  points an interval) of int int p(s) p(s') |s - s'| ds ds' for the
+  piecewise-constant density p of the weights on the ray's t mapped to
+  [0, 1] (mip-NeRF 360, Eq. 14), ray by ray, with uneven intervals, and
+  where the first interval starts away from 0."""
+  rng = np.random.default_rng(0)
+  t = np.sort(rng.uniform(2.0, 6.0, (4, 9)), axis=-1)
+  w = rng.uniform(0.0, 1.0, (4, 8))
+  w /= w.sum(-1, keepdims=True) * rng.uniform(1.0, 1.5, (4, 1))
+  for ray in range(4):
+    s = (t[ray] - t[ray, 0]) / (t[ray, -1] - t[ray, 0])
+    # 400 midpoints in each interval, each carrying 1/400 of its weight.
+    u = (np.arange(400) + 0.5) / 400
+    x = (s[:-1, None] + np.diff(s)[:, None] * u).ravel()
+    mass = np.repeat(w[ray] / 400, 400)
+    reference = np.sum(
+      mass[:, None] * mass[None] * np.abs(x[:, None] - x[None])
+    )
+    got = stepfun.lossfun_distortion(
+      jnp.asarray(t[ray : ray + 1], jnp.float32),
+      jnp.asarray(w[ray : ray + 1], jnp.float32),
+    )
+    np.testing.assert_allclose(got, reference, rtol=2e-3)
+
+
+def test_distortion_loss_favours_one_short_interval_and_has_finite_grads():
+  """All the weight in one interval scores below the same weight spread
+  along the ray; the gradient is finite there and for all-zero weights."""
+  t = jnp.linspace(2.0, 6.0, 9)[None]
+  one = jnp.zeros((1, 8)).at[0, 3].set(1.0)
+  spread = jnp.full((1, 8), 1 / 8)
+  assert stepfun.lossfun_distortion(t, one) < stepfun.lossfun_distortion(
+    t, spread
+  )
+  for w in (one, spread, jnp.zeros((1, 8))):
+    grad = jax.grad(stepfun.lossfun_distortion, argnums=(0, 1))(t, w)
+    assert all(np.all(np.isfinite(g)) for g in grad)
