@@ -230,26 +230,50 @@ def lossfun_outer(
   return jnp.mean(jnp.sum(excess**2 / (w + _EPS), axis=-1))
 
 
-def lossfun_distortion(t: jax.Array, w: jax.Array) -> jax.Array:
-  """mip-NeRF 360's distortion loss (Eq. 15) on each ray's normalised t.
+def normalized_distance(
+  t: jax.Array, near: jax.Array, far: jax.Array, lindisp: bool = False
+) -> jax.Array:
+  """mip-NeRF 360's s-space: t mapped to [0, 1] by the sampling's spacing.
+
+  s = (g(t) - g(near)) / (g(far) - g(near)) with g the spacing the first
+  level's endpoints are uniform in (sample_intervals): g(t) = t, or
+  g(t) = 1 / t with lindisp (mip-NeRF 360's s for unbounded scenes, where
+  metric t would crowd every surface near 0 for a far bound of 1e3).
+
+  Args:
+    t: [..., n + 1] distances along the rays.
+    near: [..., 1] the rays' near bounds (> 0 with lindisp).
+    far: [..., 1] their far bounds.
+    lindisp: space linearly in disparity instead of depth.
+
+  Returns:
+    [..., n + 1] s, clipped to [0, 1].
+  """
+  if lindisp:
+    t, near, far = (1 / jnp.maximum(x, _EPS) for x in (t, near, far))
+  span = far - near
+  span = jnp.where(jnp.abs(span) < _EPS, _EPS, span)
+  return jnp.clip((t - near) / span, 0.0, 1.0)
+
+
+def lossfun_distortion(s: jax.Array, w: jax.Array) -> jax.Array:
+  """mip-NeRF 360's distortion loss (Eq. 15) on the rays' s-space.
 
   The double integral of w(s) w(s') |s - s'| over the ray plus each
   interval's self term, for a step function of weights: it is smallest
   when the weight sits in one short interval, so it pulls half-transparent
-  haze and floaters onto surfaces. t is mapped to [0, 1] per ray (its
-  first to its last endpoint), so the loss has no units. O(n) by running
+  haze and floaters onto surfaces. s is normalised distance (e.g.
+  normalized_distance), so the loss has no units. O(n) by running
   sums: sum_{i,j} w_i w_j |m_i - m_j| = 2 sum_i w_i (m_i W_<i - S_<i),
   with m the midpoints, W_<i and S_<i the sums of w_j and w_j m_j for j < i.
 
   Args:
-    t: [..., n + 1] sorted endpoints.
+    s: [..., n + 1] sorted endpoints in [0, 1].
     w: [..., n] weights.
 
   Returns:
     The mean over rays of the loss.
   """
-  span = jnp.maximum(t[..., -1:] - t[..., :1], _EPS)
-  s = (t - t[..., :1]) / span
   mid = (s[..., 1:] + s[..., :-1]) / 2
   w_before = jnp.cumsum(w, axis=-1) - w
   wm_before = jnp.cumsum(w * mid, axis=-1) - w * mid

@@ -173,7 +173,8 @@ def _batch_loss(
     the colour corrections, if any), coarse first; a proposal level adds
     config.interlevel_loss_mult times its interlevel loss against the finest
     level's weights instead; config.distortion_loss_mult > 0 adds that
-    times the distortion loss of the finest level's weights.
+    times the distortion loss of the finest level's weights in the rays'
+    s-space (stepfun.normalized_distance, the first level's spacing).
   """
   rays, target, image_ids, weights = batch
   render_key, split_key = keys
@@ -209,8 +210,11 @@ def _batch_loss(
         )
   if config.distortion_loss_mult > 0:
     with jax.named_scope('distortion_loss'):
+      s = stepfun.normalized_distance(
+        fine['tdist'], rays.near, rays.far, model.lindisp
+      )
       loss = loss + config.distortion_loss_mult * stepfun.lossfun_distortion(
-        fine['tdist'], fine['weights']
+        s, fine['weights']
       )
   return loss, losses
 

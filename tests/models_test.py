@@ -567,7 +567,10 @@ def test_the_distortion_loss_adds_to_the_batch_loss_and_trains(debug_config):
   fine = jax.jit(
     lambda p: model.apply({'params': p}, key, rays, radius_scale)[-1]
   )(state.params)
-  expected = 0.5 * stepfun.lossfun_distortion(fine['tdist'], fine['weights'])
+  s = stepfun.normalized_distance(
+    fine['tdist'], rays.near, rays.far, model.lindisp
+  )
+  expected = 0.5 * stepfun.lossfun_distortion(s, fine['weights'])
   assert float(expected) > 0
   np.testing.assert_allclose(
     loss(config) - loss(without), expected, rtol=1e-3, atol=1e-6

@@ -148,33 +148,56 @@ def test_interlevel_loss_is_zero_under_the_envelope_and_trains_only_it():
 def test_distortion_loss_is_the_double_integral_of_the_step_function():
   """lossfun_distortion against a float64 midpoint quadrature (400
   points an interval) of int int p(s) p(s') |s - s'| ds ds' for the
-  piecewise-constant density p of the weights on the ray's t mapped to
-  [0, 1] (mip-NeRF 360, Eq. 14), ray by ray, with uneven intervals, and
-  where the first interval starts away from 0."""
+  piecewise-constant density p of the weights on s in [0, 1] (mip-NeRF 360,
+  Eq. 14), ray by ray, with uneven intervals, and where the first interval
+  starts away from 0 and the last ends before 1."""
   rng = np.random.default_rng(0)
-  t = np.sort(rng.uniform(2.0, 6.0, (4, 9)), axis=-1)
+  s = np.sort(rng.uniform(0.1, 0.9, (4, 9)), axis=-1)
   w = rng.uniform(0.0, 1.0, (4, 8))
   w /= w.sum(-1, keepdims=True) * rng.uniform(1.0, 1.5, (4, 1))
   for ray in range(4):
-    s = (t[ray] - t[ray, 0]) / (t[ray, -1] - t[ray, 0])
     # 400 midpoints in each interval, each carrying 1/400 of its weight.
     u = (np.arange(400) + 0.5) / 400
-    x = (s[:-1, None] + np.diff(s)[:, None] * u).ravel()
+    x = (s[ray, :-1, None] + np.diff(s[ray])[:, None] * u).ravel()
     mass = np.repeat(w[ray] / 400, 400)
     reference = np.sum(
       mass[:, None] * mass[None] * np.abs(x[:, None] - x[None])
     )
     got = stepfun.lossfun_distortion(
-      jnp.asarray(t[ray : ray + 1], jnp.float32),
+      jnp.asarray(s[ray : ray + 1], jnp.float32),
       jnp.asarray(w[ray : ray + 1], jnp.float32),
     )
     np.testing.assert_allclose(got, reference, rtol=2e-3)
 
 
+@pytest.mark.parametrize('lindisp', [False, True])
+def test_normalized_distance_inverts_the_first_level_s_spacing(lindisp):
+  """sample_intervals' evenly spaced endpoints (no jitter) come out at
+  s = 0, 1/n, ..., 1 in normalized_distance, for depth and disparity
+  spacing, near the camera and with a far bound of 1e3; t outside [near,
+  far] is clipped; the gradient is finite with a near bound of 0."""
+  near = jnp.array([[0.05], [2.0]])
+  far = jnp.array([[1e3], [6.0]])
+  t = stepfun.sample_intervals(None, near, far, 16, lindisp)
+  s = stepfun.normalized_distance(t, near, far, lindisp)
+  want = np.broadcast_to(np.linspace(0, 1, 17), (2, 17))
+  np.testing.assert_allclose(s, want, atol=2e-5)
+  outside = stepfun.normalized_distance(
+    jnp.array([[0.01, 2e3], [1.0, 7.0]]), near, far, lindisp
+  )
+  np.testing.assert_array_equal(outside, [[0.0, 1.0], [0.0, 1.0]])
+  grad = jax.grad(
+    lambda t: stepfun.normalized_distance(
+      t, jnp.zeros((1, 1)), jnp.ones((1, 1)), lindisp
+    ).sum()
+  )(jnp.linspace(0.0, 1.0, 9)[None])
+  assert np.all(np.isfinite(grad))
+
+
 def test_distortion_loss_favours_one_short_interval_and_has_finite_grads():
   """All the weight in one interval scores below the same weight spread
   along the ray; the gradient is finite there and for all-zero weights."""
-  t = jnp.linspace(2.0, 6.0, 9)[None]
+  t = jnp.linspace(0.0, 1.0, 9)[None]
   one = jnp.zeros((1, 8)).at[0, 3].set(1.0)
   spread = jnp.full((1, 8), 1 / 8)
   assert stepfun.lossfun_distortion(t, one) < stepfun.lossfun_distortion(
