@@ -4,7 +4,6 @@ The loaders that use it (transforms.json, COLMAP) are tested on exported
 scenes in transforms_data_test.py and colmap_data_test.py.
 """
 
-import gin
 import numpy as np
 import pytest
 
@@ -59,9 +58,6 @@ def test_scene_bounds_from_points_else_from_cameras():
 
 
 def test_reject_ndc_names_the_llff_layout():
-  # Config is gin-configurable: clear bindings an earlier test file parsed
-  # in this process (Config.learn_focus = True, say), which its checks see.
-  gin.clear_config()
   capture.reject_ndc(configs.Config(dataset_loader='colmap'))
   config = configs.Config(dataset_loader='colmap', use_ndc=True)
   with pytest.raises(ValueError, match='only supported for LLFF scenes'):

@@ -3,6 +3,7 @@
 import os
 import sys
 
+import gin
 import jax
 import pytest
 
@@ -38,6 +39,19 @@ def compilation_cache(tmp_path_factory):
     os.environ['JAX_COMPILATION_CACHE_DIR'] = path
   jax.config.update('jax_compilation_cache_dir', path)
   return path
+
+
+@pytest.fixture(autouse=True)
+def clear_gin():
+  """Every test starts with no gin bindings.
+
+  A Config built directly (gin-configurable, not through configs.parse_gin)
+  would otherwise take whatever an earlier test in the same worker bound,
+  so a test's outcome would hang on which tests xdist gave its worker.
+  Module fixtures are set up before this runs: a test needing their gin
+  state parses it itself.
+  """
+  gin.clear_config()
 
 
 @pytest.fixture(scope='session')
