@@ -11,6 +11,7 @@ import dataclasses
 import hashlib
 import os
 import platform
+import resource
 import subprocess
 import sys
 import tempfile
@@ -303,6 +304,47 @@ def time_fn(fn: Callable[[], object], repeats: int) -> float:
     fn()
     times.append(time.perf_counter() - start)
   return float(np.median(times))
+
+
+def cpu_seconds() -> float:
+  """This process's CPU time (user + system) over the machine's cores."""
+  usage = resource.getrusage(resource.RUSAGE_SELF)
+  return (usage.ru_utime + usage.ru_stime) / os.cpu_count()
+
+
+def time_rounds(
+  calls: dict[str, Callable[[], object]], repeats: int, rounds: int
+) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+  """Wall and CPU seconds per call of each blocking call, in alternating rounds.
+
+  Each round times repeats calls of every entry in turn, so a slow spell of
+  a shared machine falls on all of them alike; a line per round shows
+  progress. The calls are taken as warm (compiled) already.
+
+  Args:
+    calls: name -> a no-argument call that blocks until its work is done.
+    repeats: calls timed together in a round.
+    rounds: how many rounds.
+
+  Returns:
+    {name: [wall seconds per call, one a round]} and the same of CPU
+    seconds (cpu_seconds, over the machine's cores).
+  """
+  wall = {name: [] for name in calls}
+  cpu = {name: [] for name in calls}
+  for r in range(rounds):
+    for name, fn in calls.items():
+      start, start_cpu = time.perf_counter(), cpu_seconds()
+      for _ in range(repeats):
+        fn()
+      wall[name].append((time.perf_counter() - start) / repeats)
+      cpu[name].append((cpu_seconds() - start_cpu) / repeats)
+    print(
+      f'round {r + 1}/{rounds}: '
+      + ', '.join(f'{n} {wall[n][-1] * 1000:.1f} ms' for n in calls),
+      flush=True,
+    )
+  return wall, cpu
 
 
 def synthetic_rays(n: int, rng: np.random.Generator) -> utils.Rays:

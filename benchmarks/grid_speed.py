@@ -33,9 +33,7 @@ import argparse
 import json
 import os
 import platform
-import resource
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
@@ -185,12 +183,6 @@ def measure(name, gin_files, bindings, repeats, data_dir, render_chunk):
   return result
 
 
-def cpu_seconds():
-  """This process's CPU time (user + system) over the machine's cores."""
-  usage = resource.getrusage(resource.RUSAGE_SELF)
-  return (usage.ru_utime + usage.ru_stime) / os.cpu_count()
-
-
 def interleaved(config_files, repeats, blocks, data_dir):
   """Train-step seconds of several configs, timed in alternating rounds."""
   steps = {}
@@ -200,20 +192,9 @@ def interleaved(config_files, repeats, blocks, data_dir):
     )
     run_step()
     steps[name] = (run_step, holder, model, config, gin_files, bindings)
-  wall = {name: [] for name in steps}
-  cpu = {name: [] for name in steps}
-  for block in range(blocks):
-    for name, (run_step, *_) in steps.items():
-      start, start_cpu = time.perf_counter(), cpu_seconds()
-      for _ in range(repeats):
-        run_step()
-      wall[name].append((time.perf_counter() - start) / repeats)
-      cpu[name].append((cpu_seconds() - start_cpu) / repeats)
-    print(
-      f'round {block + 1}/{blocks}: '
-      + ', '.join(f'{n} {wall[n][-1] * 1000:.1f} ms' for n in steps),
-      flush=True,
-    )
+  wall, cpu = common.time_rounds(
+    {name: step[0] for name, step in steps.items()}, repeats, blocks
+  )
   first = next(iter(steps))
   results = []
   for name, (_, holder, model, config, gin_files, bindings) in steps.items():

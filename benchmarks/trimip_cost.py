@@ -37,7 +37,6 @@ Writes benchmarks/results/trimip_cost/NAME.json.
 import argparse
 import os
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
@@ -251,18 +250,7 @@ def main(argv=None):
   for fn in calls.values():
     fn()
     fn()
-  times = {name: [] for name in calls}
-  for block in range(args.blocks):
-    for name, fn in calls.items():
-      start = time.perf_counter()
-      for _ in range(args.repeats):
-        fn()
-      times[name].append((time.perf_counter() - start) / args.repeats)
-    print(
-      f'round {block + 1}/{args.blocks}: '
-      + ', '.join(f'{n} {times[n][-1] * 1000:.1f} ms' for n in calls),
-      flush=True,
-    )
+  times, _ = common.time_rounds(calls, args.repeats, args.blocks)
   base = np.asarray(times['default_step'])
   rows = {
     name: {

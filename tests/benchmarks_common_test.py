@@ -2,6 +2,7 @@
 
 import json
 import os
+import time
 
 from bench_util import load_benchmark
 import gin
@@ -137,3 +138,27 @@ def test_metrics_from_before_lpips_are_stale(common, tmp_path):
     'lpips': 0.1,
     'defocus_lpips': None,
   }
+
+
+def test_time_rounds_times_every_call_each_round(common, capsys):
+  """Each round calls every entry repeats times; a sleeping call measures
+  its sleep in wall time but almost no CPU time, a busy one both."""
+  counts = {'sleep': 0, 'busy': 0}
+
+  def sleep():
+    counts['sleep'] += 1
+    time.sleep(0.02)
+
+  def busy():
+    counts['busy'] += 1
+    end = time.process_time() + 0.02
+    while time.process_time() < end:
+      pass
+
+  wall, cpu = common.time_rounds({'sleep': sleep, 'busy': busy}, 3, 2)
+  assert counts == {'sleep': 6, 'busy': 6}
+  assert [len(wall['sleep']), len(cpu['busy'])] == [2, 2]
+  assert min(wall['sleep']) >= 0.02
+  assert max(cpu['sleep']) < 0.005
+  assert min(cpu['busy']) * os.cpu_count() >= 0.015
+  assert capsys.readouterr().out.count('round ') == 2
