@@ -341,3 +341,63 @@ def gather_batch(
     weights = data.weights[kernel, indices]
   # One gather (kernel, pixel): never materialise a whole kernel slice.
   return rays, data.images[kernel, indices], ids, weights
+
+
+def _leading_indices(
+  indices: jax.Array, count: int, sharded_mesh: Optional[Any]
+) -> jax.Array:
+  """The first count of a batch's pixel indices, [count].
+
+  When sharded the first count / D of every device's block-local share,
+  so they stay block-local and split over the devices as before.
+  """
+  if sharded_mesh is None:
+    return indices[:count]
+  devices = int(sharded_mesh.devices.size)
+  if count % devices:
+    raise ValueError(
+      f'Config.blurred_rays = {count} is not divisible by the {devices} '
+      'devices the training pixels are sharded over'
+    )
+  return indices.reshape(devices, -1)[:, : count // devices].reshape(-1)
+
+
+def gather_sharp_and_blurred(
+  data: TrainData,
+  kernel: jax.Array,
+  indices: jax.Array,
+  count: int,
+  sharded_mesh: Optional[Any] = None,
+  with_image_ids: bool = False,
+) -> tuple[tuple, jax.Array]:
+  """A sharp batch and count more rays under a blurred kernel (under jit).
+
+  The batch's pixels under kernel 0 (the sharp images), then its first
+  count pixels again under the drawn kernel, with each ray's cone-radius
+  factor.
+
+  Args:
+    data: the TrainData (ShardedTrainData.data when sharded).
+    kernel: the blurred kernel's index (>= 1), an int32 scalar.
+    indices: [B] int32 pixel indices (block-local when sharded).
+    count: how many blurred rays (static, <= B).
+    sharded_mesh: the mesh when data is split over it, else None.
+    with_image_ids: gather each pixel's image index too.
+
+  Returns:
+    gather_batch's (rays, targets, image ids, weights) with batch shape
+    [B + count], and the radius factors [B + count, 1].
+  """
+  sharp = gather_batch(data, 0, indices, sharded_mesh, with_image_ids)
+  extra = _leading_indices(indices, count, sharded_mesh)
+  blurred = gather_batch(data, kernel, extra, sharded_mesh, with_image_ids)
+  batch = jax.tree.map(
+    lambda a, b: jnp.concatenate([a, b], axis=0), sharp, blurred
+  )
+  scales = jnp.concatenate(
+    [
+      jnp.broadcast_to(data.radius_scales[0], (indices.shape[0], 1)),
+      jnp.broadcast_to(data.radius_scales[kernel], (count, 1)),
+    ]
+  )
+  return batch, scales

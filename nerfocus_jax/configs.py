@@ -69,6 +69,12 @@ class Config:
   # probabilities move linearly to blur_kernel_probs_final at max_steps.
   blur_kernel_probs_final: Optional[tuple[float, ...]] = None
   blur_anneal_start: float = 0.5
+  # 0: each step's whole batch takes one kernel drawn from
+  # blur_kernel_probs (NeRFocus). > 0: the batch_size rays are always sharp
+  # (kernel 0, size 1) and this many more, the batch's first pixels again,
+  # take one kernel drawn from the blurred kernels' probabilities, so the
+  # sharp image keeps every step (train_utils.create_train_step).
+  blurred_rays: int = 0
   # Optional focal length (world units) for focus breathing; None: f << l.
   focal_length: Optional[float] = None
   # Train through each training image's recorded lens (False: as pinholes).
@@ -250,6 +256,38 @@ def _validate_blur_kernels(config: Config):
     raise ConfigError(
       'Config.blur_anneal_start must be in [0, 1], got '
       f'{config.blur_anneal_start}'
+    )
+  _validate_blurred_rays(config)
+
+
+def _validate_blurred_rays(config: Config):
+  """Checks Config.blurred_rays against the kernel bank and the batch.
+
+  Raises:
+    ConfigError: it is negative or above batch_size, or it is set while
+      kernel 0 is not the sharp kernel (size 1), no blurred kernel has a
+      probability, or the probabilities anneal.
+  """
+  count = config.blurred_rays
+  if count == 0:
+    return
+  if int(count) != count or not 0 < count <= config.batch_size:
+    raise ConfigError(
+      'Config.blurred_rays must be an integer in [0, Config.batch_size = '
+      f'{config.batch_size}], got {count}'
+    )
+  sizes, probs = config.blur_kernel_sizes, config.blur_kernel_probs
+  if sizes[0] != 1 or len(sizes) < 2 or sum(probs[1:]) <= 0:
+    raise ConfigError(
+      'Config.blurred_rays needs the sharp kernel first '
+      '(Config.blur_kernel_sizes[0] = 1) and a blurred kernel with a '
+      f'probability, got sizes {tuple(sizes)} and probabilities '
+      f'{tuple(probs)}'
+    )
+  if config.blur_kernel_probs_final is not None:
+    raise ConfigError(
+      'Config.blurred_rays does not combine with the kernel anneal '
+      '(Config.blur_kernel_probs_final): set one of them'
     )
 
 

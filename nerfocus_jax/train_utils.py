@@ -166,7 +166,8 @@ def _batch_loss(
     batch: rays [B], targets [B, 3], image ids [B] or None, weights [B] or
       None.
     keys: the render key and the sub-aperture key (None without them).
-    radius_scale: the drawn kernel's cone-radius factor.
+    radius_scale: the drawn kernel's cone-radius factor, a scalar or one
+      per ray [B, 1].
 
   Returns:
     The total loss and the colour loss of each level with a colour (after
@@ -187,6 +188,9 @@ def _batch_loss(
   num_sub = config.train_subapertures
   if num_sub > 1:
     rays = renderer.split_rays_aperture(split_key, rays, num_sub)
+    if jnp.ndim(radius_scale) == 2:
+      # Per-ray factors [B, 1] (Config.blurred_rays) for every sub-aperture.
+      radius_scale = radius_scale[:, None]
   outputs = model.apply(
     {'params': model_params}, render_key, rays, radius_scale
   )
@@ -230,6 +234,9 @@ def create_train_step(
   Each call draws one blur kernel for the whole batch from the configured
   probabilities with the step's key, gathers the batch's target colours from
   that kernel's images and widens the cones by its radius scale. With
+  config.blurred_rays > 0 the batch is sharp and that many more rays (its
+  first pixels again) take a kernel drawn from the blurred ones
+  (batching.gather_sharp_and_blurred); stats['kernel'] is theirs. With
   config.train_subapertures > 1 each ray is rendered as that many
   sub-aperture rays (renderer.split_rays_aperture) whose colours are
   averaged. With config.learn_focus each ray's focus distance is its image's
@@ -261,7 +268,6 @@ def create_train_step(
   def train_step(rng, state, data, indices):
     rng, kernel_key, render_key = jax.random.split(rng, 3)
     logits = batching.kernel_logits_at(state.step, config, data.kernel_logits)
-    kernel = jax.random.categorical(kernel_key, logits)
     with_ids = batching.needs_image_ids(config)
     if with_ids and data.image_ids is None:
       raise ValueError(
@@ -269,7 +275,18 @@ def create_train_step(
         'Config.per_image_exposure) need TrainData.image_ids: build the '
         'data with batching.make_train_data and the same config'
       )
-    batch = batching.gather_batch(data, kernel, indices, sharded_mesh, with_ids)
+    if config.blurred_rays > 0:
+      # Kernel 0 (sharp) for the batch, a blurred one for the extra rays.
+      kernel = 1 + jax.random.categorical(kernel_key, logits[1:])
+      batch, radius_scale = batching.gather_sharp_and_blurred(
+        data, kernel, indices, config.blurred_rays, sharded_mesh, with_ids
+      )
+    else:
+      kernel = jax.random.categorical(kernel_key, logits)
+      batch = batching.gather_batch(
+        data, kernel, indices, sharded_mesh, with_ids
+      )
+      radius_scale = data.radius_scales[kernel]
     split_key = None
     if config.train_subapertures > 1:
       # Split off the render key: runs without sub-apertures keep their draws.
@@ -280,7 +297,7 @@ def create_train_step(
       config=config,
       batch=batch,
       keys=(render_key, split_key),
-      radius_scale=data.radius_scales[kernel],
+      radius_scale=radius_scale,
     )
     (loss, losses), grads = jax.value_and_grad(loss_fn, has_aux=True)(
       state.params

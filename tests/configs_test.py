@@ -73,6 +73,20 @@ def test_defaults_use_demo():
     ('Config.train_subapertures = 0', 'train_subapertures'),
     ('Config.train_subapertures = 4\nConfig.use_ndc = True', 'metric rays'),
     ('Config.render_subapertures = 0', 'render_subapertures'),
+    ('Config.blurred_rays = -1', 'blurred_rays must be an integer'),
+    ('Config.blurred_rays = 100000', 'blurred_rays must be an integer'),
+    (
+      'Config.blurred_rays = 64\nConfig.blur_kernel_sizes = (3, 1)',
+      'needs the sharp kernel first',
+    ),
+    (
+      'Config.blurred_rays = 64\nConfig.blur_kernel_probs = (1.0, 0.0)',
+      'needs the sharp kernel first',
+    ),
+    (
+      'Config.blurred_rays = 64\nConfig.blur_kernel_probs_final = (1.0, 0.0)',
+      'does not combine with the kernel anneal',
+    ),
     (
       'Config.render_subapertures = 4\nConfig.use_ndc = True',
       'render_subapertures > 1 needs metric rays',
