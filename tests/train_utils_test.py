@@ -236,9 +236,14 @@ def test_render_image_subapertures_of_a_pinhole_match_one_cone(debug_config):
   np.testing.assert_allclose(many['acc'], one['acc'], atol=1e-5)
 
 
-def test_step_with_subapertures_trains(debug_config):
+@pytest.mark.parametrize('blurred_rays', [0, 4])
+def test_step_with_subapertures_trains(debug_config, blurred_rays):
+  """Sub-aperture rays train, also with per-ray radius factors
+  (Config.blurred_rays), which every sub-aperture of a ray shares."""
   config = debug_config(
-    'Config.train_subapertures = 2', 'Config.use_image_lens = True'
+    'Config.train_subapertures = 2',
+    'Config.use_image_lens = True',
+    f'Config.blurred_rays = {blurred_rays}',
   )
   _, _, state, train_step, data = _setup(config)
   data = data.replace(
