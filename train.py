@@ -383,6 +383,8 @@ def main(argv):
   config = cli.setup_config(FLAGS)
   mesh = parallel.make_mesh()
   parallel.check_batch_size(config.batch_size, mesh, 'Config.batch_size')
+  if configs.splits_batch(config):
+    parallel.check_batch_size(config.blurred_rays, mesh, 'Config.blurred_rays')
   is_main = jax.process_index() == 0
   os.makedirs(config.train_dir, exist_ok=True)
   # One writer per train dir, held until this process ends; in a

@@ -356,8 +356,9 @@ def _leading_indices(
   devices = int(sharded_mesh.devices.size)
   if count % devices:
     raise ValueError(
-      f'Config.blurred_rays = {count} is not divisible by the {devices} '
-      'devices the training pixels are sharded over'
+      f'{count} rays (Config.blurred_rays and the rest of the batch) do '
+      f'not divide over the {devices} devices the training pixels are '
+      'sharded over'
     )
   return indices.reshape(devices, -1)[:, : count // devices].reshape(-1)
 
@@ -370,33 +371,35 @@ def gather_sharp_and_blurred(
   sharded_mesh: Optional[Any] = None,
   with_image_ids: bool = False,
 ) -> tuple[tuple, jax.Array]:
-  """A sharp batch and count more rays under a blurred kernel (under jit).
+  """A batch of sharp rays and count rays under a blurred kernel (under jit).
 
-  The batch's pixels under kernel 0 (the sharp images), then its first
-  count pixels again under the drawn kernel, with each ray's cone-radius
-  factor.
+  The first B - count pixels under kernel 0 (the sharp images), then the
+  first count of them again under the drawn kernel, with each ray's
+  cone-radius factor. When sharded, "first" is each device's first share.
 
   Args:
     data: the TrainData (ShardedTrainData.data when sharded).
     kernel: the blurred kernel's index (>= 1), an int32 scalar.
     indices: [B] int32 pixel indices (block-local when sharded).
-    count: how many blurred rays (static, <= B).
+    count: how many blurred rays (static, 0 < count < B).
     sharded_mesh: the mesh when data is split over it, else None.
     with_image_ids: gather each pixel's image index too.
 
   Returns:
     gather_batch's (rays, targets, image ids, weights) with batch shape
-    [B + count], and the radius factors [B + count, 1].
+    [B], and the radius factors [B, 1].
   """
-  sharp = gather_batch(data, 0, indices, sharded_mesh, with_image_ids)
-  extra = _leading_indices(indices, count, sharded_mesh)
-  blurred = gather_batch(data, kernel, extra, sharded_mesh, with_image_ids)
+  num_sharp = indices.shape[0] - count
+  sharp_px = _leading_indices(indices, num_sharp, sharded_mesh)
+  sharp = gather_batch(data, 0, sharp_px, sharded_mesh, with_image_ids)
+  blurred_px = _leading_indices(indices, count, sharded_mesh)
+  blurred = gather_batch(data, kernel, blurred_px, sharded_mesh, with_image_ids)
   batch = jax.tree.map(
     lambda a, b: jnp.concatenate([a, b], axis=0), sharp, blurred
   )
   scales = jnp.concatenate(
     [
-      jnp.broadcast_to(data.radius_scales[0], (indices.shape[0], 1)),
+      jnp.broadcast_to(data.radius_scales[0], (num_sharp, 1)),
       jnp.broadcast_to(data.radius_scales[kernel], (count, 1)),
     ]
   )

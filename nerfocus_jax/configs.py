@@ -70,10 +70,11 @@ class Config:
   blur_kernel_probs_final: Optional[tuple[float, ...]] = None
   blur_anneal_start: float = 0.5
   # 0: each step's whole batch takes one kernel drawn from
-  # blur_kernel_probs (NeRFocus). > 0: the batch_size rays are always sharp
-  # (kernel 0, size 1) and this many more, the batch's first pixels again,
-  # take one kernel drawn from the blurred kernels' probabilities, so the
-  # sharp image keeps every step (train_utils.create_train_step).
+  # blur_kernel_probs (NeRFocus). > 0: of the batch_size rays, this many
+  # take one kernel drawn from the blurred kernels' probabilities and the
+  # rest are sharp (kernel 0, size 1) every step; the blurred rays are the
+  # first sharp pixels again (train_utils.create_train_step). Without a
+  # blurred kernel of probability > 0 every ray is sharp.
   blurred_rays: int = 0
   # Optional focal length (world units) for focus breathing; None: f << l.
   focal_length: Optional[float] = None
@@ -260,29 +261,37 @@ def _validate_blur_kernels(config: Config):
   _validate_blurred_rays(config)
 
 
+def splits_batch(config: Config) -> bool:
+  """Whether a step's batch is split into sharp and blurred rays.
+
+  Config.blurred_rays > 0 and a blurred kernel with a probability (with the
+  sharp kernel alone, or the blurred ones at probability 0, every ray is
+  sharp and each step draws its kernel as without it).
+  """
+  return config.blurred_rays > 0 and sum(config.blur_kernel_probs[1:]) > 0
+
+
 def _validate_blurred_rays(config: Config):
   """Checks Config.blurred_rays against the kernel bank and the batch.
 
   Raises:
-    ConfigError: it is negative or above batch_size, or it is set while
-      kernel 0 is not the sharp kernel (size 1), no blurred kernel has a
-      probability, or the probabilities anneal.
+    ConfigError: it is negative or not below batch_size, or it is set with
+      blurred kernels while kernel 0 is not the sharp kernel (size 1) or
+      the probabilities anneal.
   """
   count = config.blurred_rays
-  if count == 0:
-    return
-  if int(count) != count or not 0 < count <= config.batch_size:
+  if int(count) != count or not 0 <= count < config.batch_size:
     raise ConfigError(
       'Config.blurred_rays must be an integer in [0, Config.batch_size = '
-      f'{config.batch_size}], got {count}'
+      f'{config.batch_size}), got {count}'
     )
-  sizes, probs = config.blur_kernel_sizes, config.blur_kernel_probs
-  if sizes[0] != 1 or len(sizes) < 2 or sum(probs[1:]) <= 0:
+  sizes = tuple(config.blur_kernel_sizes)
+  if not splits_batch(config):
+    return
+  if sizes[0] != 1:
     raise ConfigError(
       'Config.blurred_rays needs the sharp kernel first '
-      '(Config.blur_kernel_sizes[0] = 1) and a blurred kernel with a '
-      f'probability, got sizes {tuple(sizes)} and probabilities '
-      f'{tuple(probs)}'
+      f'(Config.blur_kernel_sizes[0] = 1), got sizes {sizes}'
     )
   if config.blur_kernel_probs_final is not None:
     raise ConfigError(

@@ -234,9 +234,10 @@ def create_train_step(
   Each call draws one blur kernel for the whole batch from the configured
   probabilities with the step's key, gathers the batch's target colours from
   that kernel's images and widens the cones by its radius scale. With
-  config.blurred_rays > 0 the batch is sharp and that many more rays (its
-  first pixels again) take a kernel drawn from the blurred ones
-  (batching.gather_sharp_and_blurred); stats['kernel'] is theirs. With
+  config.blurred_rays > 0 (and a blurred kernel to draw, configs.splits_batch)
+  that many of the batch's rays take a kernel drawn from the blurred ones
+  and the rest are sharp (batching.gather_sharp_and_blurred);
+  stats['kernel'] is the blurred rays'. With
   config.train_subapertures > 1 each ray is rendered as that many
   sub-aperture rays (renderer.split_rays_aperture) whose colours are
   averaged. With config.learn_focus each ray's focus distance is its image's
@@ -275,8 +276,8 @@ def create_train_step(
         'Config.per_image_exposure) need TrainData.image_ids: build the '
         'data with batching.make_train_data and the same config'
       )
-    if config.blurred_rays > 0:
-      # Kernel 0 (sharp) for the batch, a blurred one for the extra rays.
+    if configs.splits_batch(config):
+      # Kernel 0 (sharp) for most rays, one blurred kernel for the rest.
       kernel = 1 + jax.random.categorical(kernel_key, logits[1:])
       batch, radius_scale = batching.gather_sharp_and_blurred(
         data, kernel, indices, config.blurred_rays, sharded_mesh, with_ids

@@ -74,13 +74,9 @@ def test_defaults_use_demo():
     ('Config.train_subapertures = 4\nConfig.use_ndc = True', 'metric rays'),
     ('Config.render_subapertures = 0', 'render_subapertures'),
     ('Config.blurred_rays = -1', 'blurred_rays must be an integer'),
-    ('Config.blurred_rays = 100000', 'blurred_rays must be an integer'),
+    ('Config.blurred_rays = 512', 'blurred_rays must be an integer'),
     (
       'Config.blurred_rays = 64\nConfig.blur_kernel_sizes = (3, 1)',
-      'needs the sharp kernel first',
-    ),
-    (
-      'Config.blurred_rays = 64\nConfig.blur_kernel_probs = (1.0, 0.0)',
       'needs the sharp kernel first',
     ),
     (
@@ -143,3 +139,27 @@ def test_configs_parse_from_any_working_directory(tmp_path, monkeypatch):
   finally:
     # Later tests build Configs directly: leave no LLFF bindings behind.
     gin.clear_config()
+
+
+def test_blurred_rays_without_a_blurred_kernel_split_nothing():
+  """Config.blurred_rays with the sharp kernel alone, or the blurred ones at
+  probability 0, leaves every ray sharp (no split), so a no-P-training
+  overlay needs no setting of its own."""
+  for bindings in (
+    ['Config.blur_kernel_sizes = (1,)', 'Config.blur_kernel_probs = (1.0,)'],
+    ['Config.blur_kernel_probs = (1.0, 0.0)'],
+  ):
+    configs.parse_gin(
+      [configs.DEMO_GIN],
+      ['Config.blur_kernel_sizes = (1, 3)', 'Config.blurred_rays = 64']
+      + bindings,
+    )
+    assert not configs.splits_batch(configs.load_config())
+  configs.parse_gin(
+    [configs.DEMO_GIN],
+    [
+      'Config.blur_kernel_probs = (0.7, 0.1, 0.1, 0.1)',
+      'Config.blurred_rays = 64',
+    ],
+  )
+  assert configs.splits_batch(configs.load_config())

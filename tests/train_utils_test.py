@@ -270,39 +270,39 @@ def test_configure_grid_only_acts_for_a_scene_sized_grid(debug_config):
 
 
 def test_sharp_and_blurred_batch_gathers_both_kernels(debug_config):
-  """gather_sharp_and_blurred: the batch's pixels under kernel 0, then its
-  first pixels again under the drawn kernel, with each ray's radius
-  factor; when sharded the extra pixels are each device's first ones."""
+  """gather_sharp_and_blurred: the batch's first B - count pixels under
+  kernel 0, then its first count pixels again under the drawn kernel, with
+  each ray's radius factor; when sharded "first" is each device's first."""
   config = debug_config(
     'Config.blur_kernel_sizes = (1, 3, 7)',
     'Config.blur_kernel_probs = (0.6, 0.3, 0.1)',
   )
-  data = batching.make_train_data(
-    datasets.load_dataset('train', config), config
-  )
+  dataset = datasets.load_dataset('train', config)
+  data = batching.make_train_data(dataset, config)
   indices = jnp.asarray(_indices(0, data, 8))
   (rays, target, _, weights), scales = batching.gather_sharp_and_blurred(
-    data, jnp.asarray(2), indices, 4
+    data, jnp.asarray(2), indices, 2
   )
   images = np.asarray(data.images)
-  want = np.concatenate([images[0, indices], images[2, indices[:4]]])
+  want = np.concatenate([images[0, indices[:6]], images[2, indices[:2]]])
   np.testing.assert_array_equal(target, want)
   np.testing.assert_array_equal(
-    rays.origins, np.asarray(data.rays.origins)[np.r_[indices, indices[:4]]]
+    rays.origins,
+    np.asarray(data.rays.origins)[np.r_[indices[:6], indices[:2]]],
   )
   assert weights is None
   radius = np.asarray(data.radius_scales)
-  np.testing.assert_array_equal(scales[:, 0], [radius[0]] * 8 + [radius[2]] * 4)
+  np.testing.assert_array_equal(scales[:, 0], [radius[0]] * 6 + [radius[2]] * 2)
   mesh = types.SimpleNamespace(devices=np.zeros(2))
   picked = batching._leading_indices(jnp.arange(8), 4, mesh)
   np.testing.assert_array_equal(picked, [0, 1, 4, 5])
-  with pytest.raises(ValueError, match='not divisible by the 2 devices'):
+  with pytest.raises(ValueError, match='not divide over the 2 devices'):
     batching._leading_indices(jnp.arange(8), 3, mesh)
 
 
 def test_step_with_blurred_rays_keeps_the_batch_sharp(debug_config):
   """Config.blurred_rays: the step's loss is the batch loss of the sharp
-  batch plus the extra rays under a blurred kernel, which it always draws
+  rays plus the blurred ones under a blurred kernel, which it always draws
   (never kernel 0); the step trains."""
   config = debug_config(
     'Config.blur_kernel_sizes = (1, 3, 7)',
@@ -314,7 +314,9 @@ def test_step_with_blurred_rays_keeps_the_batch_sharp(debug_config):
   _, kernel_key, render_key = jax.random.split(jax.random.PRNGKey(0), 3)
   kernel = 1 + jax.random.categorical(kernel_key, data.kernel_logits[1:])
   batch, scales = batching.gather_sharp_and_blurred(data, kernel, indices, 4)
-  assert batch[1].shape == (config.batch_size + 4, 3)
+  assert batch[1].shape == (config.batch_size, 3)
+  np.testing.assert_array_equal(scales[:-4], 1.0)
+  assert np.all(np.asarray(scales[-4:]) > 1)
   want, _ = train_utils._batch_loss(
     state.params, model, config, batch, (render_key, None), scales
   )
