@@ -283,7 +283,8 @@ def _validate_blurred_rays(config: Config):
   if int(count) != count or not 0 <= count < config.batch_size:
     raise ConfigError(
       'Config.blurred_rays must be an integer in [0, Config.batch_size = '
-      f'{config.batch_size}), got {count}'
+      f'{config.batch_size}), got {count}; with a smaller batch, lower it '
+      'too (the grid configs blur 64 of 512 rays)'
     )
   sizes = tuple(config.blur_kernel_sizes)
   if not splits_batch(config):

@@ -78,7 +78,10 @@ def run(tmp_path_factory):
 
 def _config(scene, factor):
   configs.parse_gin(
-    [COLMAP_GIN, DEBUG_GIN], [f'Config.factor = {factor}'], data_dir=scene
+    [COLMAP_GIN, DEBUG_GIN],
+    # debug.gin's batch of 64 holds 8 of the grid's blurred rays, not 64.
+    [f'Config.factor = {factor}', 'Config.blurred_rays = 8'],
+    data_dir=scene,
   )
   return configs.load_config()
 
