@@ -286,9 +286,9 @@ def _validate_blurred_rays(config: Config):
       f'{config.batch_size}), got {count}; with a smaller batch, lower it '
       'too (the grid configs blur 64 of 512 rays)'
     )
-  sizes = tuple(config.blur_kernel_sizes)
   if not splits_batch(config):
     return
+  sizes = tuple(config.blur_kernel_sizes)
   if sizes[0] != 1:
     raise ConfigError(
       'Config.blurred_rays needs the sharp kernel first '
